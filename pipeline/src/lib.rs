@@ -1,0 +1,3 @@
+//! The pipeline: rectification, voxel grids, the DEVO network and the stereo tracker.
+//! It knows nothing of USB, files, threads or the wall clock.
+#![warn(missing_docs)]
