@@ -1,0 +1,2 @@
+//! A seeded virtual stereo event camera.
+#![warn(missing_docs)]
