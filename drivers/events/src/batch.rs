@@ -90,7 +90,10 @@ impl EventBatch {
 
     /// Time of the first and last CD event, if any.
     pub fn time_span(&self) -> Option<(SensorTime, SensorTime)> {
-        Some((SensorTime(self.events.first()?.t), SensorTime(self.events.last()?.t)))
+        Some((
+            SensorTime(self.events.first()?.t),
+            SensorTime(self.events.last()?.t),
+        ))
     }
 }
 

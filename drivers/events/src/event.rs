@@ -14,7 +14,11 @@ impl Polarity {
     /// From a raw polarity bit (anything non-zero is `On`).
     #[inline]
     pub fn from_bit(bit: impl Into<u32>) -> Polarity {
-        if bit.into() != 0 { Polarity::On } else { Polarity::Off }
+        if bit.into() != 0 {
+            Polarity::On
+        } else {
+            Polarity::Off
+        }
     }
 
     /// +1.0 for `On`, −1.0 for `Off` (the voxel-grid sign).

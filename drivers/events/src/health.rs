@@ -53,13 +53,37 @@ macro_rules! counter {
 impl StreamHealth {
     counter!(add_events, events, "Counts delivered CD events.");
     counter!(add_batches, batches, "Counts delivered batches.");
-    counter!(add_dropped_batches, dropped_batches, "Counts batches dropped by the transport.");
-    counter!(add_dropped_events, dropped_events, "Counts CD events lost with dropped batches.");
-    counter!(add_decode_errors, decode_errors, "Counts corrupt words or messages.");
+    counter!(
+        add_dropped_batches,
+        dropped_batches,
+        "Counts batches dropped by the transport."
+    );
+    counter!(
+        add_dropped_events,
+        dropped_events,
+        "Counts CD events lost with dropped batches."
+    );
+    counter!(
+        add_decode_errors,
+        decode_errors,
+        "Counts corrupt words or messages."
+    );
     counter!(add_gaps, gaps, "Counts discontinuities in the stream.");
-    counter!(add_stalls, stalls, "Counts windows emitted while this camera lagged.");
-    counter!(add_out_of_order, out_of_order, "Counts events repaired by sorting.");
-    counter!(add_late_events, late_events, "Counts events dropped because their window was gone.");
+    counter!(
+        add_stalls,
+        stalls,
+        "Counts windows emitted while this camera lagged."
+    );
+    counter!(
+        add_out_of_order,
+        out_of_order,
+        "Counts events repaired by sorting."
+    );
+    counter!(
+        add_late_events,
+        late_events,
+        "Counts events dropped because their window was gone."
+    );
 
     /// Reads all counters (each atomically; the set is not one atomic snapshot).
     pub fn snapshot(&self) -> HealthSnapshot {
@@ -80,7 +104,11 @@ impl StreamHealth {
 impl HealthSnapshot {
     /// Whether anything was lost or repaired (used to decide whether to warn).
     pub fn has_losses(&self) -> bool {
-        self.dropped_batches + self.dropped_events + self.decode_errors + self.gaps + self.late_events
+        self.dropped_batches
+            + self.dropped_events
+            + self.decode_errors
+            + self.gaps
+            + self.late_events
             > 0
     }
 }

@@ -80,7 +80,10 @@ mod tests {
 
     #[test]
     fn window_is_half_open() {
-        let w = TickWindow { start: SensorTime(100), end: SensorTime(200) };
+        let w = TickWindow {
+            start: SensorTime(100),
+            end: SensorTime(200),
+        };
         assert!(w.contains(SensorTime(100)));
         assert!(!w.contains(SensorTime(200)));
         assert_eq!(w.len_us(), 100);

@@ -42,7 +42,10 @@ impl StereoWindow {
     pub fn with_capacity(capacity: usize) -> StereoWindow {
         StereoWindow {
             index: 0,
-            window: TickWindow { start: crate::SensorTime(0), end: crate::SensorTime(0) },
+            window: TickWindow {
+                start: crate::SensorTime(0),
+                end: crate::SensorTime(0),
+            },
             events: [Vec::with_capacity(capacity), Vec::with_capacity(capacity)],
             triggers: [Vec::new(), Vec::new()],
             flags: WindowFlags::default(),

@@ -1,2 +1,139 @@
+//! Sans-io decoders and encoders for event-camera wire formats: bytes in, events out. Nothing
+//! here reads files or talks to USB, so the same code serves live cameras, recordings and fuzzing.
+//!
+//! Every decoder keeps its state across arbitrary chunk boundaries (a USB transfer or a ROS
+//! message may end in the middle of a word or a vector group), never panics on corrupt input,
+//! counts what it had to skip, and drops data before its first time reference.
 #![warn(missing_docs)]
-//! formats
+
+pub mod digest;
+pub mod evt3;
+pub mod libcaer;
+
+use events::EventBatch;
+
+/// The payload encodings of `event_camera_msgs/EventPacket` and our own files.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
+pub enum Encoding {
+    /// Prophesee EVT 3.0: 16-bit stateful words.
+    Evt3,
+    /// Prophesee EVT 2.0: 32-bit words.
+    Evt2,
+    /// Prophesee EVT 2.1: 64-bit vectorised words.
+    Evt21,
+    /// libcaer polarity events, 8 bytes each (u32 data word, i32 timestamp).
+    Libcaer,
+    /// event_camera_codecs' compressed libcaer words.
+    LibcaerCmp,
+    /// Early Prophesee ROS driver: one u64 per event.
+    Mono,
+    /// Early Prophesee ROS driver: one u64 per trigger.
+    Trigger,
+}
+
+impl Encoding {
+    /// Every encoding, in the order they are documented.
+    pub const ALL: [Encoding; 7] = [
+        Encoding::Evt3,
+        Encoding::Evt2,
+        Encoding::Evt21,
+        Encoding::Libcaer,
+        Encoding::LibcaerCmp,
+        Encoding::Mono,
+        Encoding::Trigger,
+    ];
+
+    /// The name as written in `EventPacket.encoding` (lower case).
+    pub fn name(self) -> &'static str {
+        match self {
+            Encoding::Evt3 => "evt3",
+            Encoding::Evt2 => "evt2",
+            Encoding::Evt21 => "evt21",
+            Encoding::Libcaer => "libcaer",
+            Encoding::LibcaerCmp => "libcaer_cmp",
+            Encoding::Mono => "mono",
+            Encoding::Trigger => "trigger",
+        }
+    }
+
+    /// Parses an `EventPacket.encoding` string (case-insensitive).
+    pub fn parse(s: &str) -> Option<Encoding> {
+        let lower = s.trim().to_ascii_lowercase();
+        Encoding::ALL.into_iter().find(|e| e.name() == lower)
+    }
+}
+
+/// A decoder could not be made.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum DecoderError {
+    /// The encoding name is not one sdevo knows.
+    UnknownEncoding(String),
+    /// The encoding is known but sdevo has no decoder for it yet.
+    Unsupported(Encoding),
+}
+
+impl std::fmt::Display for DecoderError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            DecoderError::UnknownEncoding(s) => {
+                let known: Vec<_> = Encoding::ALL.iter().map(|e| e.name()).collect();
+                write!(
+                    f,
+                    "unknown event encoding {s:?} (known: {})",
+                    known.join(", ")
+                )
+            }
+            DecoderError::Unsupported(e) => {
+                write!(
+                    f,
+                    "no decoder for event encoding {:?} in this build",
+                    e.name()
+                )
+            }
+        }
+    }
+}
+
+impl std::error::Error for DecoderError {}
+
+/// The seam every wire-format decoder fits: a sans-io state machine.
+pub trait Decoder: Send {
+    /// Starts a new packet (a ROS message) whose producer stamped `time_base_ns`. Streaming
+    /// sources (USB, `.raw` files) never call it. Encodings whose time is fully in the words
+    /// (EVT 3.0) use it only to restore the upper time bits written by our own recorder.
+    fn begin_packet(&mut self, time_base_ns: u64);
+
+    /// Decodes from `bytes`, appending complete events to `out` without growing it past its
+    /// capacity, and raises `out.watermark` to the decoded time. Returns how many bytes were
+    /// consumed; the caller passes the rest again once `out` has been emptied. A partial word at
+    /// the end is consumed and kept inside the decoder.
+    fn decode(&mut self, bytes: &[u8], out: &mut EventBatch) -> usize;
+
+    /// Words or records skipped as corrupt since the decoder was made.
+    fn errors(&self) -> u64;
+}
+
+/// A decoder for `encoding`, for a sensor of `width × height` pixels (events outside it are
+/// counted as errors and dropped).
+pub fn decoder_for(
+    encoding: Encoding,
+    width: u16,
+    height: u16,
+) -> Result<Box<dyn Decoder>, DecoderError> {
+    match encoding {
+        Encoding::Evt3 => Ok(Box::new(evt3::Evt3Decoder::new(width, height))),
+        Encoding::Libcaer => Ok(Box::new(libcaer::LibcaerDecoder::new(width, height))),
+        other => Err(DecoderError::Unsupported(other)),
+    }
+}
+
+/// A decoder for an encoding name as found in a message.
+pub fn decoder_for_name(
+    name: &str,
+    width: u16,
+    height: u16,
+) -> Result<Box<dyn Decoder>, DecoderError> {
+    let enc =
+        Encoding::parse(name).ok_or_else(|| DecoderError::UnknownEncoding(name.to_string()))?;
+    decoder_for(enc, width, height)
+}
