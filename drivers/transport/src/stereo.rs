@@ -1,0 +1,235 @@
+//! The consumer side: rings of both cameras feeding the synchroniser, on the pipeline thread.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use crossbeam_utils::sync::Parker;
+use events::{
+    CameraId, CameraStream, HealthSnapshot, SourceError, SourceKind, StereoWindow, StreamHealth,
+};
+
+use crate::{
+    Msg, OverflowPolicy, Pacer, PumpConfig, RingConsumer, StereoSync, SyncConfig, SyncStats, ring,
+    spawn_pump,
+};
+
+/// Why the stream of windows stopped early.
+#[derive(Debug)]
+pub enum TransportError {
+    /// A camera's stream failed; the pair is useless with one side missing, so both stop.
+    Source {
+        /// Which camera.
+        camera: CameraId,
+        /// What the source said.
+        error: SourceError,
+    },
+    /// A pump thread could not be started.
+    Spawn(std::io::Error),
+    /// The streams handed over do not form a left (+ right) pair.
+    Cameras(String),
+}
+
+impl std::fmt::Display for TransportError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            TransportError::Source { camera, error } => write!(f, "{camera} camera: {error}"),
+            TransportError::Spawn(e) => write!(f, "starting a source thread: {e}"),
+            TransportError::Cameras(s) => write!(f, "{s}"),
+        }
+    }
+}
+
+impl std::error::Error for TransportError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        match self {
+            TransportError::Source { error, .. } => Some(error),
+            TransportError::Spawn(e) => Some(e),
+            TransportError::Cameras(_) => None,
+        }
+    }
+}
+
+/// Ring sizing.
+#[derive(Copy, Clone, Debug)]
+pub struct RingConfig {
+    /// Batches per ring.
+    pub depth: usize,
+    /// CD events per batch.
+    pub batch_capacity: usize,
+}
+
+impl Default for RingConfig {
+    fn default() -> Self {
+        // 64 batches of 32 Ki events: ≈ 2 M events (≈ 0.2 s at a busy 10 Mev/s) of slack per
+        // camera, 32 MiB of batches in all for a pair.
+        RingConfig {
+            depth: 64,
+            batch_capacity: 1 << 15,
+        }
+    }
+}
+
+/// Receives synchronised stereo windows from the source threads.
+pub struct StereoReceiver {
+    rings: Vec<(CameraId, RingConsumer, bool)>,
+    health: [Option<Arc<StreamHealth>>; 2],
+    sync: StereoSync,
+    parker: Parker,
+    stop: Arc<AtomicBool>,
+    pumps: Vec<JoinHandle<()>>,
+}
+
+impl StereoReceiver {
+    /// Starts one pump thread per stream and returns the receiver. `kind` picks the overflow
+    /// policy (live: drop oldest; replay: lossless). `pacer` paces replay to sensor time.
+    pub fn start(
+        streams: Vec<Box<dyn CameraStream>>,
+        kind: SourceKind,
+        mut sync_config: SyncConfig,
+        rings: RingConfig,
+        pacer: Option<Arc<Pacer>>,
+    ) -> Result<StereoReceiver, TransportError> {
+        let ids: Vec<CameraId> = streams.iter().map(|s| s.camera()).collect();
+        match ids.as_slice() {
+            [CameraId::Left] => sync_config.stereo = false,
+            [CameraId::Left, CameraId::Right] => sync_config.stereo = true,
+            other => {
+                return Err(TransportError::Cameras(format!(
+                    "expected streams [left] or [left, right], got {other:?}"
+                )));
+            }
+        }
+        let policy = match kind {
+            SourceKind::Live => OverflowPolicy::DropOldest,
+            SourceKind::Replay => OverflowPolicy::Block,
+        };
+        let parker = Parker::new();
+        let stop = Arc::new(AtomicBool::new(false));
+        let mut health: [Option<Arc<StreamHealth>>; 2] = [None, None];
+        let mut consumers = Vec::new();
+        let mut pumps = Vec::new();
+        for stream in streams {
+            let id = stream.camera();
+            let h = stream.health();
+            health[id.index()] = Some(h.clone());
+            let (p, c) = ring(
+                id,
+                rings.depth,
+                rings.batch_capacity,
+                policy,
+                h,
+                parker.unparker().clone(),
+            );
+            let cfg = PumpConfig {
+                pacer: pacer.clone(),
+                stop: stop.clone(),
+            };
+            pumps.push(spawn_pump(stream, p, cfg).map_err(TransportError::Spawn)?);
+            consumers.push((id, c, false));
+        }
+        let sync = StereoSync::new(sync_config, health.clone());
+        Ok(StereoReceiver {
+            rings: consumers,
+            health,
+            sync,
+            parker,
+            stop,
+            pumps,
+        })
+    }
+
+    /// Blocks until the next window is ready and fills `out`. `Ok(false)` when all streams
+    /// ended and every event was delivered. On `Err` the other camera is stopped too.
+    pub fn next_window(&mut self, out: &mut StereoWindow) -> Result<bool, TransportError> {
+        // Batches taken per ring between polls: enough to amortise, few enough to interleave.
+        const BURST: usize = 8;
+        loop {
+            if self.sync.poll(out) {
+                return Ok(true);
+            }
+            if self.sync.is_finished() && self.rings.iter().all(|r| r.2) {
+                return Ok(false);
+            }
+            let mut got = false;
+            for (id, ring, ended) in &mut self.rings {
+                for _ in 0..BURST {
+                    match ring.try_pop() {
+                        Some(Msg::Batch(b)) => {
+                            got = true;
+                            self.sync.push(&b);
+                            ring.recycle(b);
+                        }
+                        Some(Msg::End) => {
+                            got = true;
+                            *ended = true;
+                            self.sync.end(*id);
+                            break;
+                        }
+                        Some(Msg::Failed(error)) => {
+                            self.stop.store(true, Ordering::Relaxed);
+                            return Err(TransportError::Source { camera: *id, error });
+                        }
+                        None => break,
+                    }
+                }
+            }
+            if !got {
+                self.parker.park_timeout(Duration::from_millis(20));
+            }
+        }
+    }
+
+    /// The synchroniser's counters.
+    pub fn sync_stats(&self) -> SyncStats {
+        self.sync.stats()
+    }
+
+    /// The health counters of camera `id` (zeros if absent).
+    pub fn health(&self, id: CameraId) -> HealthSnapshot {
+        self.health[id.index()]
+            .as_ref()
+            .map(|h| h.snapshot())
+            .unwrap_or_default()
+    }
+
+    /// Batches queued per camera right now.
+    pub fn depths(&self) -> Vec<(CameraId, usize)> {
+        self.rings
+            .iter()
+            .map(|(id, r, _)| (*id, r.depth()))
+            .collect()
+    }
+
+    /// Whether the source has a right camera.
+    pub fn is_stereo(&self) -> bool {
+        self.sync.config().stereo
+    }
+
+    /// Asks the pumps to stop and waits for them (each finishes its current batch).
+    pub fn shutdown(mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        // Keep draining so a pump blocked on a full ring can finish.
+        let pumps = std::mem::take(&mut self.pumps);
+        for p in pumps {
+            while !p.is_finished() {
+                for (_, ring, _) in &mut self.rings {
+                    while let Some(m) = ring.try_pop() {
+                        if let Msg::Batch(b) = m {
+                            ring.recycle(b);
+                        }
+                    }
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            let _ = p.join();
+        }
+    }
+}
+
+impl Drop for StereoReceiver {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+    }
+}
