@@ -1,3 +1,6 @@
 //! The pipeline: rectification, voxel grids, the DEVO network and the stereo tracker.
 //! It knows nothing of USB, files, threads or the wall clock.
 #![warn(missing_docs)]
+
+pub mod net;
+pub mod voxel;

@@ -1,0 +1,365 @@
+//! 2-D convolution as cache-blocked im2col + faer GEMM, with the bias, ReLU and instance-norm
+//! statistics fused into the pass that follows each GEMM tile (while the tile is still in cache).
+//!
+//! Layout everywhere: planar `[channel][row][col]` f32, batch 1.
+
+use super::gemm::{Threads, gemm_rm};
+
+/// Target size of one im2col tile in f32 values (512 KiB): small enough to stay in a core's L2
+/// together with the GEMM's packed panels, large enough that faer's per-call overhead is noise.
+/// Tuned on the 2-core AVX2 development machine (BENCHMARKS.md, "network").
+const TILE_FLOATS: usize = 1 << 17;
+
+/// One `Conv2d` layer with bias: weight `[cout][cin·k·k]` (PyTorch `[out, in, kh, kw]` flattened).
+#[derive(Clone, Debug)]
+pub struct Conv2d {
+    /// Output channels.
+    pub cout: usize,
+    /// Input channels.
+    pub cin: usize,
+    /// Square kernel side.
+    pub k: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+    /// Zero padding (both axes).
+    pub pad: usize,
+    pub(crate) weight: Vec<f32>,
+    pub(crate) bias: Vec<f32>,
+}
+
+/// What the pass after each GEMM tile does besides adding the bias.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub(crate) enum Epilogue {
+    /// Bias only.
+    Bias,
+    /// Bias, then ReLU.
+    BiasRelu,
+    /// Bias, and accumulate per-channel sum and sum of squares for an instance norm.
+    BiasStats,
+}
+
+/// Per-channel sums gathered by [`Epilogue::BiasStats`].
+#[derive(Clone, Debug, Default)]
+pub(crate) struct ChannelStats {
+    pub sum: Vec<f64>,
+    pub sumsq: Vec<f64>,
+}
+
+impl ChannelStats {
+    pub(crate) fn reset(&mut self, c: usize) {
+        self.sum.clear();
+        self.sum.resize(c, 0.0);
+        self.sumsq.clear();
+        self.sumsq.resize(c, 0.0);
+    }
+}
+
+impl Conv2d {
+    /// Output size for an `h × w` input: `floor((n + 2·pad − k)/stride) + 1` per axis
+    /// (`None` when the input is smaller than the kernel).
+    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let f = |n: usize| {
+            (n + 2 * self.pad)
+                .checked_sub(self.k)
+                .map(|v| v / self.stride + 1)
+        };
+        Some((f(h)?, f(w)?))
+    }
+
+    /// Multiply-accumulates for an `h × w` input.
+    pub fn macs(&self, h: usize, w: usize) -> u64 {
+        let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
+        (ho * wo * self.cout * self.cin * self.k * self.k) as u64
+    }
+
+    fn is_pointwise(&self) -> bool {
+        self.k == 1 && self.stride == 1 && self.pad == 0
+    }
+
+    /// Scratch (im2col) floats needed for an input of width `w` (0 for a pointwise conv).
+    pub(crate) fn scratch_len(&self, h: usize, w: usize) -> usize {
+        if self.is_pointwise() {
+            return 0;
+        }
+        let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
+        let kk = self.cin * self.k * self.k;
+        self.band_rows(kk, wo, ho) * wo * kk
+    }
+
+    fn band_rows(&self, kk: usize, wo: usize, ho: usize) -> usize {
+        (TILE_FLOATS / (kk * wo).max(1)).clamp(1, ho.max(1))
+    }
+
+    /// Runs the convolution of `input` (`[cin][h][w]`) into `out` (`[cout][ho][wo]`).
+    ///
+    /// # Panics
+    /// If `input`, `out` or `scratch` are shorter than the shapes require (the callers size them
+    /// from [`Conv2d::out_size`] and [`Conv2d::scratch_len`]).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        scratch: &mut [f32],
+        epi: Epilogue,
+        stats: &mut ChannelStats,
+        threads: Threads,
+    ) {
+        let (ho, wo) = self.out_size(h, w).expect("caller checked the input size");
+        let plane = ho * wo;
+        assert!(input.len() >= self.cin * h * w && out.len() >= self.cout * plane);
+        if epi == Epilogue::BiasStats {
+            stats.reset(self.cout);
+        }
+        let kk = self.cin * self.k * self.k;
+        if self.is_pointwise() {
+            // The input already is the GEMM's right-hand side; tile over pixels for the epilogue.
+            let band = (TILE_FLOATS / self.cin.max(1)).clamp(1, plane.max(1));
+            let mut p0 = 0;
+            while p0 < plane {
+                let n = band.min(plane - p0);
+                gemm_rm(
+                    &mut out[p0..],
+                    plane,
+                    &self.weight,
+                    &input[p0..],
+                    plane,
+                    self.cout,
+                    kk,
+                    n,
+                    threads,
+                );
+                self.epilogue(out, plane, p0, n, epi, stats);
+                p0 += n;
+            }
+            return;
+        }
+        let rows = self.band_rows(kk, wo, ho);
+        let mut oy0 = 0;
+        while oy0 < ho {
+            let nr = rows.min(ho - oy0);
+            let n = nr * wo;
+            let col = &mut scratch[..kk * n];
+            self.im2col(input, h, w, wo, oy0, nr, col);
+            gemm_rm(
+                &mut out[oy0 * wo..],
+                plane,
+                &self.weight,
+                col,
+                n,
+                self.cout,
+                kk,
+                n,
+                threads,
+            );
+            self.epilogue(out, plane, oy0 * wo, n, epi, stats);
+            oy0 += nr;
+        }
+    }
+
+    /// Fills `col[(c·k + ky)·k + kx][(oy − oy0)·wo + ox]` for output rows `oy0 .. oy0 + nr`.
+    #[allow(clippy::too_many_arguments)]
+    fn im2col(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        wo: usize,
+        oy0: usize,
+        nr: usize,
+        col: &mut [f32],
+    ) {
+        let (k, s, p) = (self.k, self.stride, self.pad as isize);
+        let n = nr * wo;
+        for c in 0..self.cin {
+            let src = &input[c * h * w..(c + 1) * h * w];
+            for ky in 0..k {
+                for kx in 0..k {
+                    let row = &mut col[((c * k + ky) * k + kx) * n..][..n];
+                    // Valid output columns: 0 ≤ ox·s − p + kx < w.
+                    let off = kx as isize - p;
+                    let ox_lo = if off >= 0 {
+                        0
+                    } else {
+                        ((-off) as usize).div_ceil(s)
+                    };
+                    let ox_hi = if (w as isize) - off <= 0 {
+                        0
+                    } else {
+                        (((w as isize - off) as usize).div_ceil(s)).min(wo)
+                    };
+                    for r in 0..nr {
+                        let dst = &mut row[r * wo..(r + 1) * wo];
+                        let iy = ((oy0 + r) * s) as isize - p + ky as isize;
+                        if iy < 0 || iy >= h as isize || ox_lo >= ox_hi {
+                            dst.fill(0.0);
+                            continue;
+                        }
+                        let line = &src[iy as usize * w..(iy as usize + 1) * w];
+                        dst[..ox_lo].fill(0.0);
+                        dst[ox_hi..].fill(0.0);
+                        let ix0 = (ox_lo * s) as isize + off;
+                        if s == 1 {
+                            let a = ix0 as usize;
+                            dst[ox_lo..ox_hi].copy_from_slice(&line[a..a + (ox_hi - ox_lo)]);
+                        } else {
+                            for (j, d) in dst[ox_lo..ox_hi].iter_mut().enumerate() {
+                                *d = line[ix0 as usize + j * s];
+                            }
+                        }
+                    }
+                }
+            }
+        }
+    }
+
+    fn epilogue(
+        &self,
+        out: &mut [f32],
+        plane: usize,
+        p0: usize,
+        n: usize,
+        epi: Epilogue,
+        stats: &mut ChannelStats,
+    ) {
+        for o in 0..self.cout {
+            let b = self.bias[o];
+            let seg = &mut out[o * plane + p0..o * plane + p0 + n];
+            match epi {
+                Epilogue::Bias => seg.iter_mut().for_each(|v| *v += b),
+                Epilogue::BiasRelu => seg.iter_mut().for_each(|v| *v = (*v + b).max(0.0)),
+                Epilogue::BiasStats => {
+                    // f32 partial sums over one tile row, folded into f64 (exact enough for
+                    // planes of up to ~10⁶ values of O(1)).
+                    let (mut s, mut q) = (0.0f64, 0.0f64);
+                    for chunk in seg.chunks_mut(64) {
+                        let (mut cs, mut cq) = (0.0f32, 0.0f32);
+                        for v in chunk.iter_mut() {
+                            *v += b;
+                            cs += *v;
+                            cq += *v * *v;
+                        }
+                        s += cs as f64;
+                        q += cq as f64;
+                    }
+                    stats.sum[o] += s;
+                    stats.sumsq[o] += q;
+                }
+            }
+        }
+    }
+}
+
+/// PyTorch `InstanceNorm2d` (no affine, eps 1e-5, biased variance) from gathered stats, then an
+/// optional ReLU, in place over `[c][plane]`.
+pub(crate) fn instance_norm_apply(x: &mut [f32], plane: usize, stats: &ChannelStats, relu: bool) {
+    for (o, seg) in x.chunks_mut(plane).take(stats.sum.len()).enumerate() {
+        let mean = stats.sum[o] / plane as f64;
+        let var = (stats.sumsq[o] / plane as f64 - mean * mean).max(0.0);
+        let rstd = (1.0 / (var + 1e-5).sqrt()) as f32;
+        let mean = mean as f32;
+        if relu {
+            seg.iter_mut()
+                .for_each(|v| *v = ((*v - mean) * rstd).max(0.0));
+        } else {
+            seg.iter_mut().for_each(|v| *v = (*v - mean) * rstd);
+        }
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+
+    /// Direct convolution, the obvious way, for checking the GEMM path.
+    pub(crate) fn naive(conv: &Conv2d, x: &[f32], h: usize, w: usize) -> Vec<f32> {
+        let (ho, wo) = conv.out_size(h, w).unwrap();
+        let mut y = vec![0.0f32; conv.cout * ho * wo];
+        for o in 0..conv.cout {
+            for oy in 0..ho {
+                for ox in 0..wo {
+                    let mut acc = conv.bias[o] as f64;
+                    for c in 0..conv.cin {
+                        for ky in 0..conv.k {
+                            for kx in 0..conv.k {
+                                let iy = (oy * conv.stride + ky) as isize - conv.pad as isize;
+                                let ix = (ox * conv.stride + kx) as isize - conv.pad as isize;
+                                if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w {
+                                    acc += conv.weight
+                                        [((o * conv.cin + c) * conv.k + ky) * conv.k + kx]
+                                        as f64
+                                        * x[(c * h + iy as usize) * w + ix as usize] as f64;
+                                }
+                            }
+                        }
+                    }
+                    y[(o * ho + oy) * wo + ox] = acc as f32;
+                }
+            }
+        }
+        y
+    }
+
+    pub(crate) fn random_conv(
+        cout: usize,
+        cin: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        seed: u32,
+    ) -> Conv2d {
+        let mut s = seed;
+        let mut r = move || {
+            s = s.wrapping_mul(1664525).wrapping_add(1013904223);
+            (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
+        };
+        Conv2d {
+            cout,
+            cin,
+            k,
+            stride,
+            pad,
+            weight: (0..cout * cin * k * k).map(|_| r()).collect(),
+            bias: (0..cout).map(|_| r()).collect(),
+        }
+    }
+
+    #[test]
+    fn gemm_conv_matches_direct_conv() {
+        for &(cout, cin, k, s, p, h, w) in &[
+            (8, 5, 7, 2, 3, 19, 23),
+            (6, 4, 3, 1, 1, 17, 30),
+            (6, 4, 3, 2, 1, 17, 30),
+            (5, 4, 1, 2, 0, 9, 11),
+            (5, 4, 1, 1, 0, 9, 11),
+            (3, 2, 3, 1, 0, 9, 12),
+        ] {
+            let conv = random_conv(cout, cin, k, s, p, 7 + k as u32);
+            let x: Vec<f32> = (0..cin * h * w)
+                .map(|i| ((i * 7919) % 101) as f32 / 50.0 - 1.0)
+                .collect();
+            let (ho, wo) = conv.out_size(h, w).unwrap();
+            let mut y = vec![0.0; cout * ho * wo];
+            let mut scratch = vec![0.0; conv.scratch_len(h, w)];
+            let mut st = ChannelStats::default();
+            conv.forward(
+                &x,
+                h,
+                w,
+                &mut y,
+                &mut scratch,
+                Epilogue::BiasStats,
+                &mut st,
+                Threads::All,
+            );
+            let r = naive(&conv, &x, h, w);
+            for (a, b) in y.iter().zip(&r) {
+                assert!((a - b).abs() < 1e-4, "{a} vs {b} for k{k} s{s} p{p}");
+            }
+            let s0: f64 = r[..ho * wo].iter().map(|&v| v as f64).sum();
+            assert!((st.sum[0] - s0).abs() < 1e-3);
+        }
+    }
+}

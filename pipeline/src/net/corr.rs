@@ -1,0 +1,383 @@
+//! Patch extraction (`altcorr.patchify`, network.md §5) and the two-level correlation
+//! (`altcorr.corr`, network.md §6), on channel-last copies of the feature maps so every tap is
+//! one contiguous dot product.
+
+/// Correlation window radius (network.md §6.2).
+pub const CORR_RADIUS: usize = 3;
+/// Window side `2R + 1`.
+const WIN: usize = 2 * CORR_RADIUS + 1;
+/// Integer taps per axis the bilinear blend needs (`2R + 2`).
+const TAPS: usize = WIN + 1;
+/// Correlation features per edge: `2 levels · 7 · 7 · 3 · 3` (network.md §6.3).
+pub const CORR_FEATURES: usize = 2 * WIN * WIN * 9;
+
+/// A frame's two-level pyramid for the correlation, channel-last (`[row][col][channel]`).
+/// Level 2 is the 4×4 average pool (stride 4, floor) of level 1 (network.md §6.1).
+#[derive(Clone, Debug, Default)]
+pub struct CorrPyramid {
+    c: usize,
+    h: usize,
+    w: usize,
+    l1: Vec<f32>,
+    l2: Vec<f32>,
+}
+
+impl CorrPyramid {
+    /// Empty pyramid for `[c][h][w]` feature maps (buffers allocated here, once).
+    pub fn new(c: usize, h: usize, w: usize) -> CorrPyramid {
+        CorrPyramid {
+            c,
+            h,
+            w,
+            l1: vec![0.0; c * h * w],
+            l2: vec![0.0; c * (h / 4) * (w / 4)],
+        }
+    }
+
+    /// Channels.
+    pub fn channels(&self) -> usize {
+        self.c
+    }
+
+    /// Refills from a planar `fmap` (`[c][h][w]`, the encoder output).
+    ///
+    /// # Panics
+    /// If `fmap.len() != c·h·w`.
+    pub fn build(&mut self, fmap: &[f32]) {
+        let (c, h, w) = (self.c, self.h, self.w);
+        assert_eq!(
+            fmap.len(),
+            c * h * w,
+            "fmap does not match the pyramid's shape"
+        );
+        for ch in 0..c {
+            let plane = &fmap[ch * h * w..(ch + 1) * h * w];
+            for (p, &v) in plane.iter().enumerate() {
+                self.l1[p * c + ch] = v;
+            }
+        }
+        let (h2, w2) = (h / 4, w / 4);
+        for y in 0..h2 {
+            for x in 0..w2 {
+                let dst = &mut self.l2[(y * w2 + x) * c..][..c];
+                dst.fill(0.0);
+                for dy in 0..4 {
+                    for dx in 0..4 {
+                        let src = &self.l1[((4 * y + dy) * w + 4 * x + dx) * c..][..c];
+                        dst.iter_mut().zip(src).for_each(|(a, b)| *a += b);
+                    }
+                }
+                dst.iter_mut().for_each(|a| *a *= 1.0 / 16.0);
+            }
+        }
+    }
+
+    fn level(&self, lvl: usize) -> (&[f32], usize, usize) {
+        if lvl == 0 {
+            (&self.l1, self.h, self.w)
+        } else {
+            (&self.l2, self.h / 4, self.w / 4)
+        }
+    }
+}
+
+/// Bilinear patch extraction of network.md §5 from a planar `[c][h][w]` map.
+///
+/// For each centre `(x, y)` writes a `(2r+1)²` patch; `channel_last = false` gives the reference
+/// layout `[M][c][2r+1][2r+1]`, `true` gives `[M][2r+1][2r+1][c]` (what [`correlation`] reads).
+/// Taps outside the map are zero.
+///
+/// # Panics
+/// If `out` is shorter than `M·c·(2r+1)²`.
+#[allow(clippy::too_many_arguments)]
+pub fn patchify(
+    fmap: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    centres: &[[f32; 2]],
+    r: usize,
+    channel_last: bool,
+    out: &mut [f32],
+) {
+    let side = 2 * r + 1;
+    let at = |ch: usize, y: i64, x: i64| -> f32 {
+        if y < 0 || x < 0 || y >= h as i64 || x >= w as i64 {
+            0.0
+        } else {
+            fmap[(ch * h + y as usize) * w + x as usize]
+        }
+    };
+    for (m, &[cx, cy]) in centres.iter().enumerate() {
+        let (x0, y0) = (cx.floor(), cy.floor());
+        let (fx, fy) = (cx - x0, cy - y0);
+        let (x0, y0) = (x0 as i64 - r as i64, y0 as i64 - r as i64);
+        for ch in 0..c {
+            for a in 0..side {
+                for b in 0..side {
+                    let (y, x) = (y0 + a as i64, x0 + b as i64);
+                    let v = (1.0 - fy) * (1.0 - fx) * at(ch, y, x)
+                        + (1.0 - fy) * fx * at(ch, y, x + 1)
+                        + fy * (1.0 - fx) * at(ch, y + 1, x)
+                        + fy * fx * at(ch, y + 1, x + 1);
+                    let i = if channel_last {
+                        ((m * side + a) * side + b) * c + ch
+                    } else {
+                        ((m * c + ch) * side + a) * side + b
+                    };
+                    out[i] = v;
+                }
+            }
+        }
+    }
+}
+
+#[inline]
+fn dot_scalar(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let (ac, ar) = a.split_at(a.len() / 8 * 8);
+    let (bc, br) = b.split_at(ac.len());
+    for (x, y) in ac.chunks_exact(8).zip(bc.chunks_exact(8)) {
+        for l in 0..8 {
+            acc[l] += x[l] * y[l];
+        }
+    }
+    let mut s = acc.iter().sum::<f32>();
+    for (x, y) in ar.iter().zip(br) {
+        s += x * y;
+    }
+    s
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (ac, ar) = a.split_at(a.len() / 16 * 16);
+    let (bc, br) = b.split_at(ac.len());
+    for (x, y) in ac.chunks_exact(16).zip(bc.chunks_exact(16)) {
+        for l in 0..16 {
+            acc[l] = x[l].mul_add(y[l], acc[l]);
+        }
+    }
+    let mut s = acc.iter().sum::<f32>();
+    for (x, y) in ar.iter().zip(br) {
+        s += x * y;
+    }
+    s
+}
+
+/// Dot product, with an AVX2/FMA version picked at run time.
+#[derive(Copy, Clone)]
+struct Dot(bool);
+
+impl Dot {
+    fn detect() -> Dot {
+        #[cfg(target_arch = "x86_64")]
+        {
+            Dot(std::arch::is_x86_feature_detected!("avx2")
+                && std::arch::is_x86_feature_detected!("fma"))
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            Dot(false)
+        }
+    }
+    #[inline]
+    fn dot(self, a: &[f32], b: &[f32]) -> f32 {
+        #[cfg(target_arch = "x86_64")]
+        if self.0 {
+            // SAFETY: `detect` confirmed AVX2 and FMA on this CPU.
+            return unsafe { dot_avx2(a, b) };
+        }
+        dot_scalar(a, b)
+    }
+}
+
+/// One edge of a correlation call.
+#[derive(Copy, Clone, Debug)]
+pub struct CorrEdge {
+    /// Row of the source patch in `gmap` (the tracker maps a global patch index to its ring slot).
+    pub patch: usize,
+    /// Index of the target frame's pyramid in the `pyramids` slice.
+    pub frame: usize,
+}
+
+/// The correlation of network.md §6 for a batch of edges.
+///
+/// * `gmap`: source patches, channel-last `[patches][3][3][c]` (see [`patchify`]).
+/// * `coords`: per edge the target coordinates `[2][3][3]` (x plane, then y plane; level-1 px).
+/// * `out`: `[E][882]` in the layout of §6.3 (`[ox][oy][pr][pc][lvl]`, last fastest).
+///
+/// Bilinear sampling with zero padding per tap; level 2 samples at `coords / 4` (inherited quirk,
+/// §6.1). Returns an error-free result for any coordinates (non-finite ones give zeros).
+///
+/// # Panics
+/// If a slice is too short for `edges.len()` or an edge indexes past `gmap` or `pyramids`.
+pub fn correlation(
+    gmap: &[f32],
+    pyramids: &[&CorrPyramid],
+    edges: &[CorrEdge],
+    coords: &[f32],
+    out: &mut [f32],
+) {
+    let dot = Dot::detect();
+    assert!(coords.len() >= edges.len() * 18 && out.len() >= edges.len() * CORR_FEATURES);
+    let mut taps = [0.0f32; TAPS * TAPS];
+    for (e, edge) in edges.iter().enumerate() {
+        let pyr = pyramids[edge.frame];
+        let c = pyr.c;
+        let g = &gmap[edge.patch * 9 * c..][..9 * c];
+        let xy = &coords[e * 18..][..18];
+        let o = &mut out[e * CORR_FEATURES..][..CORR_FEATURES];
+        for lvl in 0..2 {
+            let (map, h, w) = pyr.level(lvl);
+            let scale = if lvl == 0 { 1.0 } else { 0.25 };
+            for p in 0..9 {
+                let (x, y) = (xy[p] * scale, xy[9 + p] * scale);
+                let gv = &g[p * c..][..c];
+                if !(x.is_finite() && y.is_finite()) {
+                    for oxi in 0..WIN {
+                        for oyi in 0..WIN {
+                            o[((oxi * WIN + oyi) * 9 + p) * 2 + lvl] = 0.0;
+                        }
+                    }
+                    continue;
+                }
+                let (x0, y0) = (x.floor(), y.floor());
+                let (fx, fy) = (x - x0, y - y0);
+                let (bx, by) = (
+                    x0 as i64 - CORR_RADIUS as i64,
+                    y0 as i64 - CORR_RADIUS as i64,
+                );
+                for ty in 0..TAPS {
+                    let yy = by + ty as i64;
+                    for tx in 0..TAPS {
+                        let xx = bx + tx as i64;
+                        taps[ty * TAPS + tx] =
+                            if yy < 0 || xx < 0 || yy >= h as i64 || xx >= w as i64 {
+                                0.0
+                            } else {
+                                dot.dot(gv, &map[(yy as usize * w + xx as usize) * c..][..c])
+                            };
+                    }
+                }
+                let (w00, w01, w10, w11) = (
+                    (1.0 - fy) * (1.0 - fx),
+                    (1.0 - fy) * fx,
+                    fy * (1.0 - fx),
+                    fy * fx,
+                );
+                for oyi in 0..WIN {
+                    for oxi in 0..WIN {
+                        let t = oyi * TAPS + oxi;
+                        let v = w00 * taps[t]
+                            + w01 * taps[t + 1]
+                            + w10 * taps[t + TAPS]
+                            + w11 * taps[t + TAPS + 1];
+                        o[((oxi * WIN + oyi) * 9 + p) * 2 + lvl] = v;
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// The radius-0 correlation of network.md §6.5 on level 1: per edge and patch pixel, the bilinear
+/// sample of `<g, F>` at the target coordinate; `out` is `[E][3][3]` (block matching reads the
+/// centre `(1, 1)`).
+///
+/// # Panics
+/// As [`correlation`].
+pub fn correlation_r0(
+    gmap: &[f32],
+    pyramids: &[&CorrPyramid],
+    edges: &[CorrEdge],
+    coords: &[f32],
+    out: &mut [f32],
+) {
+    let dot = Dot::detect();
+    assert!(coords.len() >= edges.len() * 18 && out.len() >= edges.len() * 9);
+    for (e, edge) in edges.iter().enumerate() {
+        let pyr = pyramids[edge.frame];
+        let c = pyr.c;
+        let (map, h, w) = pyr.level(0);
+        let g = &gmap[edge.patch * 9 * c..][..9 * c];
+        for p in 0..9 {
+            let (x, y) = (coords[e * 18 + p], coords[e * 18 + 9 + p]);
+            if !(x.is_finite() && y.is_finite()) {
+                out[e * 9 + p] = 0.0;
+                continue;
+            }
+            let (x0, y0) = (x.floor(), y.floor());
+            let (fx, fy) = (x - x0, y - y0);
+            let (x0, y0) = (x0 as i64, y0 as i64);
+            let gv = &g[p * c..][..c];
+            let tap = |yy: i64, xx: i64| {
+                if yy < 0 || xx < 0 || yy >= h as i64 || xx >= w as i64 {
+                    0.0
+                } else {
+                    dot.dot(gv, &map[(yy as usize * w + xx as usize) * c..][..c])
+                }
+            };
+            out[e * 9 + p] = (1.0 - fy) * (1.0 - fx) * tap(y0, x0)
+                + (1.0 - fy) * fx * tap(y0, x0 + 1)
+                + fy * (1.0 - fx) * tap(y0 + 1, x0)
+                + fy * fx * tap(y0 + 1, x0 + 1);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dot_versions_agree() {
+        let a: Vec<f32> = (0..131).map(|i| (i as f32 * 0.3).sin()).collect();
+        let b: Vec<f32> = (0..131).map(|i| (i as f32 * 0.7).cos()).collect();
+        let r: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
+        assert!((Dot::detect().dot(&a, &b) as f64 - r).abs() < 1e-4);
+        assert!((dot_scalar(&a, &b) as f64 - r).abs() < 1e-4);
+    }
+
+    #[test]
+    fn integer_coordinates_give_plain_dot_products() {
+        let (c, h, w) = (4, 6, 9);
+        let fmap: Vec<f32> = (0..c * h * w)
+            .map(|i| ((i * 31) % 17) as f32 - 8.0)
+            .collect();
+        let mut pyr = CorrPyramid::new(c, h, w);
+        pyr.build(&fmap);
+        let mut g = vec![0.0; 9 * c];
+        patchify(&fmap, c, h, w, &[[4.0, 2.0]], 1, true, &mut g);
+        // Target = the same patch pixels: the window centre is <g, g>.
+        let mut coords = [0.0f32; 18];
+        for p in 0..9 {
+            coords[p] = 4.0 + (p % 3) as f32 - 1.0;
+            coords[9 + p] = 2.0 + (p / 3) as f32 - 1.0;
+        }
+        let mut out = vec![0.0; CORR_FEATURES];
+        correlation(
+            &g,
+            &[&pyr],
+            &[CorrEdge { patch: 0, frame: 0 }],
+            &coords,
+            &mut out,
+        );
+        for p in 0..9 {
+            let gv = &g[p * c..][..c];
+            let centre = out[((3 * WIN + 3) * 9 + p) * 2];
+            assert_eq!(centre, gv.iter().map(|v| v * v).sum::<f32>());
+        }
+        let mut r0 = vec![0.0; 9];
+        correlation_r0(
+            &g,
+            &[&pyr],
+            &[CorrEdge { patch: 0, frame: 0 }],
+            &coords,
+            &mut r0,
+        );
+        assert_eq!(r0[4], g[4 * c..5 * c].iter().map(|v| v * v).sum::<f32>());
+    }
+}

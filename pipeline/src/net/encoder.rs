@@ -1,0 +1,321 @@
+//! `BasicEncoder4Evs` (fnet / inet) and the patch `Scorer` (spec/network.md §2, §3).
+
+use super::conv::{ChannelStats, Conv2d, Epilogue, instance_norm_apply};
+use super::gemm::Threads;
+
+/// Normalisation of an encoder (network.md §2: fnet uses instance norm, inet none).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Norm {
+    /// `InstanceNorm2d` without affine parameters, eps 1e-5.
+    Instance,
+    /// Identity.
+    None,
+}
+
+/// One `ResidualBlock` (network.md §2.1).
+#[derive(Clone, Debug)]
+pub struct ResBlock {
+    pub(crate) conv1: Conv2d,
+    pub(crate) conv2: Conv2d,
+    pub(crate) down: Option<Conv2d>,
+}
+
+/// `BasicEncoder4Evs` weights. The output convolution's weights and bias are stored pre-multiplied
+/// by 1/4, which folds the `fnet(V)/4` of network.md §2.2 into the GEMM bit-exactly (a power-of-two
+/// scale commutes with rounding).
+#[derive(Clone, Debug)]
+pub struct Encoder {
+    pub(crate) norm: Norm,
+    pub(crate) conv1: Conv2d,
+    pub(crate) layer1: [ResBlock; 2],
+    pub(crate) layer2: [ResBlock; 2],
+    pub(crate) conv2: Conv2d,
+}
+
+/// Reusable buffers for one encoder pass at one input size.
+#[derive(Debug, Default)]
+pub struct EncoderScratch {
+    h: usize,
+    w: usize,
+    half: [Vec<f32>; 3],
+    quarter: [Vec<f32>; 3],
+    col: Vec<f32>,
+    stats: ChannelStats,
+    stats2: ChannelStats,
+}
+
+impl Encoder {
+    /// Feature-grid size for an `h × w` input (`None` if the input is too small).
+    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let (h2, w2) = self.conv1.out_size(h, w)?;
+        self.layer2[0].conv1.out_size(h2, w2)
+    }
+
+    /// Multiply-accumulates for an `h × w` input.
+    pub fn macs(&self, h: usize, w: usize) -> u64 {
+        let Some((h2, w2)) = self.conv1.out_size(h, w) else {
+            return 0;
+        };
+        let (h4, w4) = self.out_size(h, w).unwrap_or((0, 0));
+        let mut m = self.conv1.macs(h, w);
+        for b in &self.layer1 {
+            m += b.conv1.macs(h2, w2) + b.conv2.macs(h2, w2);
+        }
+        let b = &self.layer2[0];
+        m += b.conv1.macs(h2, w2) + b.conv2.macs(h4, w4);
+        m += b.down.as_ref().map_or(0, |d| d.macs(h2, w2));
+        let b = &self.layer2[1];
+        m += b.conv1.macs(h4, w4) + b.conv2.macs(h4, w4) + self.conv2.macs(h4, w4);
+        m
+    }
+
+    /// Sizes `s` for an `h × w` input (no-op if it already is).
+    pub(crate) fn prepare(&self, s: &mut EncoderScratch, h: usize, w: usize) {
+        let (h2, w2) = self.conv1.out_size(h, w).unwrap_or((0, 0));
+        let (h4, w4) = self.out_size(h, w).unwrap_or((0, 0));
+        let c1 = self.conv1.cout;
+        let c2 = self.layer2[0].conv1.cout.max(self.conv2.cout);
+        let need_half = c1 * h2 * w2;
+        let need_q = c2 * h4 * w4;
+        let col = [
+            self.conv1.scratch_len(h, w),
+            self.layer1[0].conv1.scratch_len(h2, w2),
+            self.layer2[0].conv1.scratch_len(h2, w2),
+            self.layer2[0]
+                .down
+                .as_ref()
+                .map_or(0, |d| d.scratch_len(h2, w2)),
+            self.layer2[0].conv2.scratch_len(h4, w4),
+        ]
+        .into_iter()
+        .max()
+        .unwrap_or(0);
+        for b in &mut s.half {
+            if b.len() < need_half {
+                b.resize(need_half, 0.0);
+            }
+        }
+        for b in &mut s.quarter {
+            if b.len() < need_q {
+                b.resize(need_q, 0.0);
+            }
+        }
+        if s.col.len() < col {
+            s.col.resize(col, 0.0);
+        }
+        s.h = h;
+        s.w = w;
+    }
+
+    /// Runs the encoder on `x` (`[bins][h][w]`) and writes `out` (`[out_dim][h/4][w/4]`, already
+    /// divided by 4).
+    ///
+    /// # Panics
+    /// If `x` or `out` are shorter than the shapes require (checked by the callers).
+    pub(crate) fn forward(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        s: &mut EncoderScratch,
+        threads: Threads,
+    ) {
+        self.prepare(s, h, w);
+        let (h2, w2) = self
+            .conv1
+            .out_size(h, w)
+            .expect("caller checked the input size");
+        let (h4, w4) = self.out_size(h, w).expect("caller checked the input size");
+        let EncoderScratch {
+            half,
+            quarter,
+            col,
+            stats,
+            stats2,
+            ..
+        } = s;
+        let inst = self.norm == Norm::Instance;
+        let (epi_relu, epi_plain) = if inst {
+            (Epilogue::BiasStats, Epilogue::BiasStats)
+        } else {
+            (Epilogue::BiasRelu, Epilogue::Bias)
+        };
+        let [a, b, c] = half;
+        // conv1 → norm1 → ReLU into a.
+        self.conv1
+            .forward(x, h, w, a, col, epi_relu, stats, threads);
+        if inst {
+            instance_norm_apply(a, h2 * w2, stats, true);
+        }
+        // layer1: two stride-1 blocks, a → a (via b, c).
+        for blk in &self.layer1 {
+            blk.conv1
+                .forward(a, h2, w2, b, col, epi_relu, stats, threads);
+            if inst {
+                instance_norm_apply(b, h2 * w2, stats, true);
+            }
+            blk.conv2
+                .forward(b, h2, w2, c, col, epi_plain, stats, threads);
+            let n = blk.conv2.cout * h2 * w2;
+            residual_finish(&mut c[..n], &a[..n], h2 * w2, inst.then_some(&*stats), None);
+            std::mem::swap(a, c);
+        }
+        // layer2.0: stride-2 block with a 1×1 stride-2 shortcut.
+        let [p, q, r] = quarter;
+        let blk = &self.layer2[0];
+        let plane = h4 * w4;
+        blk.conv1
+            .forward(a, h2, w2, p, col, epi_relu, stats, threads);
+        if inst {
+            instance_norm_apply(p, plane, stats, true);
+        }
+        blk.conv2
+            .forward(p, h4, w4, q, col, epi_plain, stats, threads);
+        let down = blk
+            .down
+            .as_ref()
+            .expect("layer2.0 always has a downsample (checked at load)");
+        down.forward(a, h2, w2, r, col, epi_plain, stats2, threads);
+        let n = blk.conv2.cout * plane;
+        residual_finish(
+            &mut q[..n],
+            &r[..n],
+            plane,
+            inst.then_some(&*stats),
+            inst.then_some(&*stats2),
+        );
+        // layer2.1: q → p.
+        let blk = &self.layer2[1];
+        blk.conv1
+            .forward(q, h4, w4, r, col, epi_relu, stats, threads);
+        if inst {
+            instance_norm_apply(r, plane, stats, true);
+        }
+        blk.conv2
+            .forward(r, h4, w4, p, col, epi_plain, stats, threads);
+        residual_finish(&mut p[..n], &q[..n], plane, inst.then_some(&*stats), None);
+        // conv2 (pre-scaled by 1/4), no norm, no activation.
+        self.conv2
+            .forward(p, h4, w4, out, col, Epilogue::Bias, stats, threads);
+    }
+}
+
+/// `y ← ReLU(s' + ReLU(N(y)))` with `s' = N3(s)` when shortcut stats are given, else `s`.
+fn residual_finish(
+    y: &mut [f32],
+    s: &[f32],
+    plane: usize,
+    ystats: Option<&ChannelStats>,
+    sstats: Option<&ChannelStats>,
+) {
+    let ms = |st: Option<&ChannelStats>, o: usize| match st {
+        Some(st) => {
+            let mean = st.sum[o] / plane as f64;
+            let var = (st.sumsq[o] / plane as f64 - mean * mean).max(0.0);
+            (mean as f32, (1.0 / (var + 1e-5).sqrt()) as f32)
+        }
+        None => (0.0, 1.0),
+    };
+    for (o, (yc, sc)) in y.chunks_mut(plane).zip(s.chunks(plane)).enumerate() {
+        let (ym, yr) = ms(ystats, o);
+        let (sm, sr) = ms(sstats, o);
+        for (v, &sv) in yc.iter_mut().zip(sc) {
+            *v = ((sv - sm) * sr + ((*v - ym) * yr).max(0.0)).max(0.0);
+        }
+    }
+}
+
+/// The patch `Scorer`: four valid 3×3 convs (ReLU between), 4×4 max-pool; the sigmoid of the
+/// Patchifier is applied too, so the output is the score map `S` of network.md §3.
+#[derive(Clone, Debug)]
+pub struct Scorer {
+    pub(crate) convs: [Conv2d; 4],
+}
+
+/// Reusable buffers for one scorer pass.
+#[derive(Debug, Default)]
+pub struct ScorerScratch {
+    bufs: [Vec<f32>; 4],
+    col: Vec<f32>,
+    stats: ChannelStats,
+}
+
+impl Scorer {
+    /// Score-map size `floor((H−8)/4) × floor((W−8)/4)` (`None` if the input is too small).
+    pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let (mut hh, mut ww) = (h, w);
+        for c in &self.convs {
+            (hh, ww) = c.out_size(hh, ww)?;
+        }
+        let r = (hh / 4, ww / 4);
+        (r.0 > 0 && r.1 > 0).then_some(r)
+    }
+
+    /// Multiply-accumulates for an `h × w` input.
+    pub fn macs(&self, h: usize, w: usize) -> u64 {
+        let (mut hh, mut ww, mut m) = (h, w, 0);
+        for c in &self.convs {
+            m += c.macs(hh, ww);
+            (hh, ww) = c.out_size(hh, ww).unwrap_or((0, 0));
+        }
+        m
+    }
+
+    /// Runs the scorer on `x` (`[bins][h][w]`) into `out` (`[hs][ws]`, after the sigmoid).
+    ///
+    /// # Panics
+    /// If `x` or `out` are shorter than the shapes require (checked by the callers).
+    pub(crate) fn forward(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        s: &mut ScorerScratch,
+        threads: Threads,
+    ) {
+        let (mut hh, mut ww) = (h, w);
+        let mut sizes = [(0, 0); 4];
+        let mut col = 0;
+        for (i, c) in self.convs.iter().enumerate() {
+            col = col.max(c.scratch_len(hh, ww));
+            (hh, ww) = c.out_size(hh, ww).expect("caller checked the input size");
+            sizes[i] = (hh, ww);
+            let need = c.cout * hh * ww;
+            if s.bufs[i].len() < need {
+                s.bufs[i].resize(need, 0.0);
+            }
+        }
+        if s.col.len() < col {
+            s.col.resize(col, 0.0);
+        }
+        let ScorerScratch { bufs, col, stats } = s;
+        let (mut ih, mut iw) = (h, w);
+        for i in 0..4 {
+            let epi = if i < 3 {
+                Epilogue::BiasRelu
+            } else {
+                Epilogue::Bias
+            };
+            let (done, rest) = bufs.split_at_mut(i);
+            let input: &[f32] = if i == 0 { x } else { &done[i - 1] };
+            self.convs[i].forward(input, ih, iw, &mut rest[0], col, epi, stats, threads);
+            (ih, iw) = sizes[i];
+        }
+        let (ph, pw) = (ih / 4, iw / 4);
+        let m = &bufs[3];
+        for r in 0..ph {
+            for c in 0..pw {
+                let mut best = f32::NEG_INFINITY;
+                for dy in 0..4 {
+                    let row = &m[(4 * r + dy) * iw + 4 * c..][..4];
+                    for &v in row {
+                        best = best.max(v);
+                    }
+                }
+                out[r * pw + c] = 1.0 / (1.0 + (-best).exp());
+            }
+        }
+    }
+}
