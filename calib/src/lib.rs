@@ -12,11 +12,20 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 mod error;
+mod formats;
 mod model;
 mod rectify_map;
 mod rig;
+pub mod stereo_rectify;
+mod yaml;
 
 pub use error::{CalibError, Result};
+pub use formats::{
+    Format, LoadOptions, SDEVO_FORMAT_VERSION, load, load_arg, load_pair, load_pair_with,
+    load_with, parse_embedded, parse_named, parse_str, to_camera_info_pair, to_embedded,
+    to_sdevo_text,
+};
 pub use model::{CameraModel, Equidistant, Mat2, Mat2x3, Pinhole, PinholeRadtan, UndistortError};
 pub use rectify_map::{RectifiedEvent, RectifyMap, StereoMaps};
 pub use rig::{ROTATION_TOLERANCE, RectificationSource, RigParts, RigidTransform, StereoRig};
+pub use stereo_rectify::{RectifyOptions, stereo_rectify};

@@ -16,6 +16,7 @@ use nalgebra::{Matrix3, Matrix3x4, Vector3};
 
 use crate::error::{CalibError, Result};
 use crate::model::{CameraModel, Pinhole, UndistortError};
+use crate::stereo_rectify::{RectifyOptions, stereo_rectify};
 
 /// Largest `|RᵀR − I|` entry accepted for a rotation read from a file. Calibration files print
 /// rotations with 6 significant digits (rounding error up to 5e-7 per entry, so up to about
@@ -281,6 +282,77 @@ impl StereoRig {
             rect_pixel_from_ray,
             ray_from_rect_pixel,
         })
+    }
+
+    /// Builds a rig from two raw cameras and their extrinsics, computing the rectification with
+    /// Bouguet's method ([`crate::stereo_rectify`], OpenCV `stereoRectify` semantics). The
+    /// rectified image size is the left raw size. Errors when the right camera is not at +x of
+    /// the left one (`cam_right_from_cam_left.translation_m.x` must be negative), when the
+    /// rotation is not one, or when the pair cannot be rectified side by side.
+    pub fn from_bouguet(
+        name: &str,
+        left: CameraModel,
+        right: CameraModel,
+        cam_right_from_cam_left: RigidTransform,
+        opts: &RectifyOptions,
+    ) -> Result<StereoRig> {
+        Self::bouguet_keyed(
+            name,
+            "cam_right_from_cam_left",
+            left,
+            right,
+            cam_right_from_cam_left,
+            opts,
+        )
+    }
+
+    /// [`StereoRig::from_bouguet`] with the file key of the extrinsics, for error messages.
+    pub(crate) fn bouguet_keyed(
+        name: &str,
+        key: &str,
+        left: CameraModel,
+        right: CameraModel,
+        cam_right_from_cam_left: RigidTransform,
+        opts: &RectifyOptions,
+    ) -> Result<StereoRig> {
+        pinhole_check(name, "left intrinsics", left.pinhole())?;
+        pinhole_check(name, "right intrinsics", right.pinhole())?;
+        rotation_check(
+            name,
+            &format!("{key} rotation"),
+            &cam_right_from_cam_left.rotation,
+        )?;
+        let t = cam_right_from_cam_left.translation_m;
+        // The left camera centre seen from the right camera is t; it must be at −x.
+        let baseline_m = -t.x;
+        if !(baseline_m > 0.0) {
+            return Err(CalibError::BadBaseline {
+                file: name.to_string(),
+                key: format!("{key} translation"),
+                baseline_m,
+            });
+        }
+        let rect = stereo_rectify(&left, &right, &cam_right_from_cam_left, opts).map_err(|e| {
+            CalibError::Geometry {
+                file: name.to_string(),
+                what: format!("{key}: {e}"),
+            }
+        })?;
+        let rectified_size = (left.width(), left.height());
+        StereoRig::from_parts(
+            name,
+            RigParts {
+                left,
+                right,
+                cam_right_from_cam_left,
+                rect_left_from_cam_left: rect.rect_left_from_cam_left,
+                rect_right_from_cam_right: rect.rect_right_from_cam_right,
+                projection_left: rect.projection_left,
+                projection_right: rect.projection_right,
+                rectified_size,
+            },
+            RectificationSource::Bouguet { alpha: opts.alpha },
+        )
     }
 
     /// Adds a remark shown by `calib show` (which key a value came from, a quirk worked
