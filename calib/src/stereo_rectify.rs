@@ -7,8 +7,10 @@
 //! scale chosen from a 9×9 grid of undistorted border points so that (for `alpha = 0`) only
 //! valid pixels are visible. Because any other heuristic would give a different but equally
 //! valid `P`, this module reproduces OpenCV's arithmetic where it matters for the result: the
-//! corner and border points go through float32 and a fixed 5-step undistortion, as OpenCV's
-//! internal calls do. That is what lets `tests/opencv_parity.rs` demand 1e-9 relative agreement.
+//! four corners go through float32 and the border grid (9×9 over `[0, w−1] × [0, h−1]`)
+//! through OpenCV's fixed 5-step undistortion, as OpenCV 4.14 and 5.1 do (checked: both give
+//! the same R and P on our fixtures). That is what lets `tests/opencv_parity.rs` demand 1e-9
+//! relative agreement.
 //!
 //! For equidistant cameras the same procedure runs with this crate's converged undistortion
 //! (OpenCV's pinhole `stereoRectify` does not handle fisheye distortion, and
@@ -146,12 +148,12 @@ pub fn rotation_matrix(w: &Vector3<f64>) -> Matrix3<f64> {
 
 /// OpenCV's internal `undistortPoints` as `stereoRectify` calls it: five fixed-point steps
 /// (`TermCriteria(COUNT, 5)`), float32 input and output, then `P·R` applied.
-fn opencv_undistort_f32(m: &PinholeRadtan, pt: [f32; 2], rr: &Matrix3<f64>) -> [f32; 2] {
+fn opencv_undistort(m: &PinholeRadtan, pt: [f64; 2], rr: &Matrix3<f64>) -> [f64; 2] {
     let k = m.pinhole;
     let [k1, k2, p1, p2, k3] = m.coeffs;
     let (fx, fy, cx, cy) = (k.fx, k.fy, k.cx, k.cy);
     let (ifx, ify) = (1.0 / fx, 1.0 / fy);
-    let (u, v) = (pt[0] as f64, pt[1] as f64);
+    let (u, v) = (pt[0], pt[1]);
     let x0 = (u - cx) * ifx;
     let y0 = (v - cy) * ify;
     let (mut x, mut y) = (x0, y0);
@@ -171,18 +173,18 @@ fn opencv_undistort_f32(m: &PinholeRadtan, pt: [f32; 2], rr: &Matrix3<f64>) -> [
     let xx = rr[(0, 0)] * x + rr[(0, 1)] * y + rr[(0, 2)];
     let yy = rr[(1, 0)] * x + rr[(1, 1)] * y + rr[(1, 2)];
     let ww = 1.0 / (rr[(2, 0)] * x + rr[(2, 1)] * y + rr[(2, 2)]);
-    [(xx * ww) as f32, (yy * ww) as f32]
+    [xx * ww, yy * ww]
 }
 
 /// Undistorts `pt` and maps it through `rr` (`P·R`), float32 out like OpenCV; `None` when the
 /// model cannot undistort it.
-fn undistort_f32(m: &CameraModel, pt: [f32; 2], rr: &Matrix3<f64>) -> Option<[f32; 2]> {
+fn undistort_px(m: &CameraModel, pt: [f64; 2], rr: &Matrix3<f64>) -> Option<[f64; 2]> {
     match m {
-        CameraModel::PinholeRadtan(r) => Some(opencv_undistort_f32(r, pt, rr)),
+        CameraModel::PinholeRadtan(r) => Some(opencv_undistort(r, pt, rr)),
         CameraModel::Equidistant(_) => {
-            let ray = m.unproject([pt[0] as f64, pt[1] as f64]).ok()?;
+            let ray = m.unproject(pt).ok()?;
             let q = rr * Vector3::new(ray[0], ray[1], ray[2]);
-            Some([(q.x / q.z) as f32, (q.y / q.z) as f32])
+            Some([q.x / q.z, q.y / q.z])
         }
     }
 }
@@ -193,17 +195,17 @@ fn rectangles(
     m: &CameraModel,
     rr: &Matrix3<f64>,
     size: (u32, u32),
-) -> Option<([f32; 4], [f32; 4])> {
+) -> Option<([f64; 4], [f64; 4])> {
     const N: usize = 9;
-    let (mut ix0, mut ix1, mut iy0, mut iy1) = (f32::MIN, f32::MAX, f32::MIN, f32::MAX);
-    let (mut ox0, mut ox1, mut oy0, mut oy1) = (f32::MAX, f32::MIN, f32::MAX, f32::MIN);
+    let (mut ix0, mut ix1, mut iy0, mut iy1) = (f64::MIN, f64::MAX, f64::MIN, f64::MAX);
+    let (mut ox0, mut ox1, mut oy0, mut oy1) = (f64::MAX, f64::MIN, f64::MAX, f64::MIN);
     for y in 0..N {
         for x in 0..N {
             let pt = [
-                x as f32 * size.0 as f32 / (N - 1) as f32,
-                y as f32 * size.1 as f32 / (N - 1) as f32,
+                x as f64 * (size.0 - 1) as f64 / (N - 1) as f64,
+                y as f64 * (size.1 - 1) as f64 / (N - 1) as f64,
             ];
-            let p = undistort_f32(m, pt, rr)?;
+            let p = undistort_px(m, pt, rr)?;
             ox0 = ox0.min(p[0]);
             ox1 = ox1.max(p[0]);
             oy0 = oy0.min(p[1]);
@@ -275,21 +277,20 @@ pub fn stereo_rectify(
     for (k, (cam, rot)) in [(left, &r1), (right, &r2)].into_iter().enumerate() {
         let mut sum = [0.0f64; 2];
         for i in 0..4 {
-            let pt = [((i % 2) * (nx - 1)) as f32, ((i / 2) * (ny - 1)) as f32];
-            let n = undistort_f32(cam, pt, &Matrix3::identity()).ok_or(RectifyError::Border {
+            let pt = [((i % 2) * (nx - 1)) as f64, ((i / 2) * (ny - 1)) as f64];
+            let n = undistort_px(cam, pt, &Matrix3::identity()).ok_or(RectifyError::Border {
                 camera: if k == 0 { "left" } else { "right" },
             })?;
             // OpenCV projects the float32 homogeneous point with (R, K = diag(f, f, 1)) and
             // writes float32.
-            let p = rot * Vector3::new(n[0] as f64, n[1] as f64, 1.0);
+            let p = rot * Vector3::new(n[0] as f32 as f64, n[1] as f32 as f64, 1.0);
             let iz = if p.z != 0.0 { 1.0 / p.z } else { 1.0 };
             sum[0] += ((p.x * iz) * fc_new) as f32 as f64;
             sum[1] += ((p.y * iz) * fc_new) as f32 as f64;
         }
-        // OpenCV computes the image centre as `(nx − 1) / 2` in integer arithmetic.
         cc[k] = [
-            ((nx - 1) / 2) as f64 - sum[0] * 0.25,
-            ((ny - 1) / 2) as f64 - sum[1] * 0.25,
+            (nx - 1) as f64 / 2.0 - sum[0] * 0.25,
+            (ny - 1) as f64 / 2.0 - sum[1] * 0.25,
         ];
     }
     if opts.zero_disparity {
@@ -321,13 +322,13 @@ pub fn stereo_rectify(
     let mut s = 1.0;
     if alpha >= 0.0 {
         // float + float stays float in OpenCV's expression, then widens.
-        let far = |r: &[f32; 4], a: usize| (r[a] + r[a + 2]) as f64;
-        let ratios = |r: &[f32; 4], cx: f64, cy: f64, cx0: f64, cy0: f64| {
+        let far = |r: &[f64; 4], a: usize| r[a] + r[a + 2];
+        let ratios = |r: &[f64; 4], cx: f64, cy: f64, cx0: f64, cy0: f64| {
             [
-                cx / (cx0 - r[0] as f64),
-                cy / (cy0 - r[1] as f64),
-                (w - cx) / (far(r, 0) - cx0),
-                (h - cy) / (far(r, 1) - cy0),
+                cx / (cx0 - r[0]),
+                cy / (cy0 - r[1]),
+                (w - 1.0 - cx) / (far(r, 0) - cx0),
+                (h - 1.0 - cy) / (far(r, 1) - cy0),
             ]
         };
         let i1 = ratios(&in1, cx1, cy1, cx1_0, cy1_0);

@@ -1,0 +1,219 @@
+//! Parity with OpenCV (issue 4, item 5): rectifying rotations and projections within 1e-9
+//! relative, rectified pixel positions within 1e-3 px, for every calibration in
+//! `../shared/data` and the committed fixtures. The OpenCV outputs are committed JSON made by
+//! `training/fixtures/calib_opencv.py`; no Python is needed here.
+
+use std::path::Path;
+
+use calib::{
+    CameraModel, Equidistant, Pinhole, PinholeRadtan, RectificationSource, RectifyMap,
+    RectifyOptions, RigParts, RigidTransform, StereoRig, stereo_rectify,
+};
+use events::CameraId;
+use nalgebra::{Matrix3, Matrix3x4, Vector3};
+use serde_json::Value;
+
+fn nums(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .expect("a JSON list")
+        .iter()
+        .map(|x| x.as_f64().expect("a number"))
+        .collect()
+}
+
+fn model(c: &Value) -> CameraModel {
+    let k = nums(&c["K"]);
+    let d = nums(&c["D"]);
+    let (width, height) = (
+        c["width"].as_u64().unwrap() as u32,
+        c["height"].as_u64().unwrap() as u32,
+    );
+    let pinhole = Pinhole {
+        fx: k[0],
+        fy: k[4],
+        cx: k[2],
+        cy: k[5],
+    };
+    match c["model"].as_str().unwrap() {
+        "equidistant" => CameraModel::Equidistant(Equidistant {
+            width,
+            height,
+            pinhole,
+            coeffs: d.try_into().unwrap(),
+        }),
+        _ => {
+            let mut coeffs = [0.0; 5];
+            coeffs[..d.len()].copy_from_slice(&d);
+            CameraModel::PinholeRadtan(PinholeRadtan {
+                width,
+                height,
+                pinhole,
+                coeffs,
+            })
+        }
+    }
+}
+
+/// Largest absolute difference over the largest magnitude of the reference.
+fn rel_err(ours: &[f64], theirs: &[f64]) -> f64 {
+    let scale = theirs.iter().fold(0.0f64, |m, x| m.max(x.abs()));
+    ours.iter()
+        .zip(theirs)
+        .fold(0.0f64, |m, (a, b)| m.max((a - b).abs()))
+        / scale
+}
+
+fn row_major3(m: &Matrix3<f64>) -> Vec<f64> {
+    m.transpose().as_slice().to_vec()
+}
+
+fn row_major34(m: &Matrix3x4<f64>) -> Vec<f64> {
+    m.transpose().as_slice().to_vec()
+}
+
+fn fixtures() -> Vec<(String, Value)> {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/calib/opencv");
+    let mut out: Vec<(String, Value)> = std::fs::read_dir(&dir)
+        .unwrap()
+        .map(|e| {
+            let p = e.unwrap().path();
+            (
+                p.file_name().unwrap().to_string_lossy().into_owned(),
+                serde_json::from_str(&std::fs::read_to_string(&p).unwrap()).unwrap(),
+            )
+        })
+        .collect();
+    out.sort_by(|a, b| a.0.cmp(&b.0));
+    assert!(
+        out.len() >= 20,
+        "expected the OpenCV fixtures, found {}",
+        out.len()
+    );
+    out
+}
+
+#[test]
+fn bouguet_rotations_and_projections_match_opencv() {
+    let mut checked = 0;
+    for (name, doc) in fixtures() {
+        let Some(runs) = doc.get("bouguet") else {
+            continue;
+        };
+        let (l, r) = (model(&doc["left"]), model(&doc["right"]));
+        let t = Matrix3x4::from_row_slice(&nums(&doc["T_used"]));
+        let extr = RigidTransform {
+            rotation: t.fixed_view::<3, 3>(0, 0).into(),
+            translation_m: Vector3::new(t[(0, 3)], t[(1, 3)], t[(2, 3)]),
+        };
+        for run in runs.as_array().unwrap() {
+            let alpha = run["alpha"].as_f64();
+            let opts = RectifyOptions {
+                alpha: alpha.unwrap_or(0.0),
+                zero_disparity: true,
+            };
+            let ours = stereo_rectify(&l, &r, &extr, &opts).unwrap();
+            let e1 = rel_err(
+                &row_major3(&ours.rect_left_from_cam_left),
+                &nums(&run["R1"]),
+            );
+            let e2 = rel_err(
+                &row_major3(&ours.rect_right_from_cam_right),
+                &nums(&run["R2"]),
+            );
+            assert!(
+                e1 < 1e-9 && e2 < 1e-9,
+                "{name} alpha {alpha:?}: R1 {e1:e}, R2 {e2:e}"
+            );
+            if alpha.is_some() {
+                let p1 = rel_err(&row_major34(&ours.projection_left), &nums(&run["P1"]));
+                let p2 = rel_err(&row_major34(&ours.projection_right), &nums(&run["P2"]));
+                assert!(
+                    p1 < 1e-9 && p2 < 1e-9,
+                    "{name} alpha {alpha:?}: P1 {p1:e}, P2 {p2:e}\nours {:?}\nopencv {:?}",
+                    row_major34(&ours.projection_left),
+                    nums(&run["P1"])
+                );
+            }
+            checked += 1;
+        }
+    }
+    assert!(checked >= 20, "only {checked} stereoRectify runs checked");
+}
+
+#[test]
+fn rectified_positions_match_opencv_undistort_points() {
+    for (name, doc) in fixtures() {
+        if doc["left"].get("R").is_none() {
+            continue; // the Kalibr fixture has no stored rectification
+        }
+        let (l, r) = (model(&doc["left"]), model(&doc["right"]));
+        let parts = RigParts {
+            left: l,
+            right: r,
+            cam_right_from_cam_left: RigidTransform::identity(),
+            rect_left_from_cam_left: Matrix3::from_row_slice(&nums(&doc["left"]["R"])),
+            rect_right_from_cam_right: Matrix3::from_row_slice(&nums(&doc["right"]["R"])),
+            projection_left: Matrix3x4::from_row_slice(&nums(&doc["left"]["P"])),
+            projection_right: Matrix3x4::from_row_slice(&nums(&doc["right"]["P"])),
+            rectified_size: (l.width(), l.height()),
+        };
+        let rig = StereoRig::from_parts(&name, parts, RectificationSource::File).unwrap();
+        for (id, side) in [(CameraId::Left, "left"), (CameraId::Right, "right")] {
+            let map = RectifyMap::new(&rig, id);
+            let (mut worst, mut compared, mut in_table) = (0.0f64, 0, 0);
+            for g in doc[side]["grid"].as_array().unwrap() {
+                let g = g.as_array().unwrap();
+                let (u, v) = (g[0].as_f64().unwrap(), g[1].as_f64().unwrap());
+                let (Some(x), Some(y)) = (g[2].as_f64(), g[3].as_f64()) else {
+                    continue;
+                };
+                let ours = rig
+                    .rectify_point(id, [u, v])
+                    .unwrap_or_else(|e| panic!("{name} {side} ({u}, {v}): {e}"));
+                worst = worst.max((ours[0] - x).abs()).max((ours[1] - y).abs());
+                compared += 1;
+                if let Some((tx, ty)) = map.rectify(u as u16, v as u16) {
+                    let d = (tx as f64 - x).abs().max((ty as f64 - y).abs());
+                    assert!(d < 1e-3, "{name} {side} table at ({u}, {v}) off by {d} px");
+                    in_table += 1;
+                }
+            }
+            assert!(worst < 1e-3, "{name} {side}: exact path off by {worst} px");
+            assert!(
+                compared > 400 && in_table > compared / 2,
+                "{name} {side}: {compared} compared, {in_table} in the table"
+            );
+        }
+    }
+}
+
+#[test]
+fn shared_files_parse_to_the_fixture_inputs() {
+    let shared = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/data");
+    if !shared.is_dir() {
+        eprintln!("shared data absent ({}), skipping", shared.display());
+        return;
+    }
+    let mut n = 0;
+    for (name, doc) in fixtures() {
+        let folder = doc["folder"].as_str().unwrap();
+        let Some(rel) = folder.strip_prefix("shared/data/") else {
+            continue;
+        };
+        let rig = calib::load(&shared.join(rel)).unwrap_or_else(|e| panic!("{name}: {e}"));
+        assert_eq!(*rig.left(), model(&doc["left"]), "{name}");
+        assert_eq!(*rig.right(), model(&doc["right"]), "{name}");
+        assert_eq!(
+            row_major3(rig.rect_from_cam(CameraId::Left)),
+            nums(&doc["left"]["R"]),
+            "{name}"
+        );
+        assert_eq!(
+            row_major34(rig.projection(CameraId::Right)),
+            nums(&doc["right"]["P"]),
+            "{name}"
+        );
+        n += 1;
+    }
+    assert!(n >= 18, "only {n} shared pairs checked");
+}
