@@ -345,14 +345,7 @@ fn bad_files_give_errors_naming_key_and_shapes() {
         data("small_checkpoint.pth"),
         data("small_legacy_fp16.pth"),
     ] {
-        for cut in [
-            1,
-            7,
-            100,
-            bytes.len() / 3,
-            bytes.len() / 2,
-            bytes.len() - 1,
-        ] {
+        for cut in [1, 7, 100, bytes.len() / 3, bytes.len() / 2, bytes.len() - 1] {
             assert!(DevoNet::from_bytes(&bytes[..cut]).is_err(), "cut at {cut}");
         }
     }
@@ -360,5 +353,8 @@ fn bad_files_give_errors_naming_key_and_shapes() {
     let mut pth = data("small_checkpoint.pth");
     let mid = pth.len() / 2;
     pth[mid] ^= 0x40;
-    assert!(DevoNet::from_bytes(&pth).is_err(), "corrupt byte in .pth accepted");
+    assert!(
+        DevoNet::from_bytes(&pth).is_err(),
+        "corrupt byte in .pth accepted"
+    );
 }

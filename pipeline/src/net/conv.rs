@@ -76,9 +76,35 @@ impl Conv2d {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }
 
+    /// Few output channels, stride 1, no padding (the scorer's first and last layers): im2col
+    /// would copy as many floats as the GEMM multiplies, so these run as direct row-axpy loops.
+    fn is_direct(&self) -> bool {
+        self.cout <= 8 && self.stride == 1 && self.pad == 0
+    }
+
+    /// Direct convolution without bias, register-blocked: a strip of `XW` output pixels of all
+    /// (≤ 8) output channels stays in registers over the whole `cin·k·k` reduction.
+    fn direct(&self, input: &[f32], h: usize, w: usize, out: &mut [f32], ho: usize, wo: usize) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: AVX2 and FMA are present (checked just above).
+            unsafe {
+                match self.cout {
+                    1 => direct_avx2::<1, 32>(self, input, h, w, out, ho, wo),
+                    2 => direct_avx2::<2, 16>(self, input, h, w, out, ho, wo),
+                    3 | 4 => direct_avx2::<4, 16>(self, input, h, w, out, ho, wo),
+                    _ => direct_avx2::<8, 8>(self, input, h, w, out, ho, wo),
+                }
+            }
+            return;
+        }
+        direct_generic::<8, 8>(self, input, h, w, out, ho, wo);
+    }
+
     /// Scratch (im2col) floats needed for an input of width `w` (0 for a pointwise conv).
     pub(crate) fn scratch_len(&self, h: usize, w: usize) -> usize {
-        if self.is_pointwise() {
+        if self.is_pointwise() || self.is_direct() {
             return 0;
         }
         let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
@@ -114,6 +140,11 @@ impl Conv2d {
             stats.reset(self.cout);
         }
         let kk = self.cin * self.k * self.k;
+        if self.is_direct() {
+            self.direct(input, h, w, out, ho, wo);
+            self.epilogue(out, plane, 0, plane, epi, stats);
+            return;
+        }
         if self.is_pointwise() {
             // The input already is the GEMM's right-hand side; tile over pixels for the epilogue.
             let band = (TILE_FLOATS / self.cin.max(1)).clamp(1, plane.max(1));
@@ -252,6 +283,78 @@ impl Conv2d {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn direct_avx2<const CO: usize, const XW: usize>(
+    conv: &Conv2d,
+    input: &[f32],
+    h: usize,
+    w: usize,
+    out: &mut [f32],
+    ho: usize,
+    wo: usize,
+) {
+    direct_generic::<CO, XW>(conv, input, h, w, out, ho, wo)
+}
+
+/// The direct kernel; `CO` ≥ `conv.cout` output channels per pass (extra lanes are computed with
+/// the first channel's weights and discarded), `XW` pixels per register strip.
+#[inline(always)]
+fn direct_generic<const CO: usize, const XW: usize>(
+    conv: &Conv2d,
+    input: &[f32],
+    h: usize,
+    w: usize,
+    out: &mut [f32],
+    ho: usize,
+    wo: usize,
+) {
+    let (k, cin, cout) = (conv.k, conv.cin, conv.cout);
+    let kk = cin * k * k;
+    for o0 in (0..cout).step_by(CO) {
+        let nco = CO.min(cout - o0);
+        let wrow = |o: usize| &conv.weight[(o0 + o.min(nco - 1)) * kk..][..kk];
+        let wts: [&[f32]; CO] = std::array::from_fn(wrow);
+        for oy in 0..ho {
+            let mut x0 = 0;
+            while x0 < wo {
+                let n = XW.min(wo - x0);
+                let mut acc = [[0.0f32; XW]; CO];
+                let mut t = 0;
+                for c in 0..cin {
+                    for ky in 0..k {
+                        let row = &input[(c * h + oy + ky) * w + x0..];
+                        for kx in 0..k {
+                            if n == XW {
+                                let src: &[f32; XW] =
+                                    row[kx..kx + XW].try_into().expect("XW floats");
+                                for (a, wr) in acc.iter_mut().zip(&wts) {
+                                    let wv = wr[t];
+                                    for l in 0..XW {
+                                        a[l] = src[l].mul_add(wv, a[l]);
+                                    }
+                                }
+                            } else {
+                                for (a, wr) in acc.iter_mut().zip(&wts) {
+                                    let wv = wr[t];
+                                    for l in 0..n {
+                                        a[l] = row[kx + l].mul_add(wv, a[l]);
+                                    }
+                                }
+                            }
+                            t += 1;
+                        }
+                    }
+                }
+                for (o, a) in acc.iter().enumerate().take(nco) {
+                    out[((o0 + o) * ho + oy) * wo + x0..][..n].copy_from_slice(&a[..n]);
+                }
+                x0 += n;
+            }
+        }
+    }
+}
+
 /// PyTorch `InstanceNorm2d` (no affine, eps 1e-5, biased variance) from gathered stats, then an
 /// optional ReLU, in place over `[c][plane]`.
 pub(crate) fn instance_norm_apply(x: &mut [f32], plane: usize, stats: &ChannelStats, relu: bool) {
@@ -360,6 +463,63 @@ pub(crate) mod tests {
             }
             let s0: f64 = r[..ho * wo].iter().map(|&v| v as f64).sum();
             assert!((st.sum[0] - s0).abs() < 1e-3);
+        }
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::tests::random_conv;
+    use super::*;
+
+    #[test]
+    #[ignore = "manual timing"]
+    fn time_layers() {
+        for &(cout, cin, k, s, p, h, w) in &[
+            (8, 5, 3, 1, 0, 480, 640),
+            (16, 8, 3, 1, 0, 478, 638),
+            (32, 16, 3, 1, 0, 476, 636),
+            (1, 32, 3, 1, 0, 474, 634),
+            (32, 5, 7, 2, 3, 480, 640),
+            (32, 32, 3, 1, 1, 240, 320),
+            (64, 64, 3, 1, 1, 120, 160),
+        ] {
+            let conv = random_conv(cout, cin, k, s, p, 1);
+            let x = vec![0.5f32; cin * h * w];
+            let (ho, wo) = conv.out_size(h, w).unwrap();
+            let mut y = vec![0.0; cout * ho * wo];
+            let mut scratch = vec![0.0; conv.scratch_len(h, w)];
+            let mut st = ChannelStats::default();
+            conv.forward(
+                &x,
+                h,
+                w,
+                &mut y,
+                &mut scratch,
+                Epilogue::Bias,
+                &mut st,
+                Threads::All,
+            );
+            let mut dt = f64::MAX;
+            for _ in 0..5 {
+                let t = std::time::Instant::now();
+                conv.forward(
+                    &x,
+                    h,
+                    w,
+                    &mut y,
+                    &mut scratch,
+                    Epilogue::Bias,
+                    &mut st,
+                    Threads::Single,
+                );
+                dt = dt.min(t.elapsed().as_secs_f64());
+            }
+            let gf = 2.0 * conv.macs(h, w) as f64 / dt / 1e9;
+            eprintln!(
+                "{cout}x{cin}x{k}s{s} {h}x{w}: {:.2} ms, {gf:.1} GFLOP/s",
+                dt * 1e3
+            );
         }
     }
 }

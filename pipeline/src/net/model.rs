@@ -442,3 +442,55 @@ pub struct FrameFeatures {
     /// Sigmoid scores `[sh][sw]` (left camera only).
     pub scores: Vec<f32>,
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn random_official_weights_have_the_official_parameter_counts() {
+        let net = DevoNet::from_state_dict(&StateDict::random(NetDims::OFFICIAL, 1)).unwrap();
+        assert_eq!(net.dims(), NetDims::OFFICIAL);
+        assert_eq!(net.info().params, [184_576, 201_216, 6_465, 3_004_804]);
+        assert_eq!(net.info().tensors, 102);
+        // network.md §10.1 MAC counts at 480×640.
+        let [f, i, s] = net.encoder_macs(480, 640);
+        assert_eq!((f, i), (6_107_136_000, 6_421_708_800));
+        assert!((s as f64 - 1.929e9).abs() < 1e6, "{s}");
+    }
+}
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    #[test]
+    #[ignore = "manual timing"]
+    fn time_modules() {
+        let net = DevoNet::from_state_dict(&StateDict::random(NetDims::OFFICIAL, 1)).unwrap();
+        let v: Vec<f32> = (0..5 * 480 * 640)
+            .map(|i| {
+                if i % 5 == 0 {
+                    (i % 7) as f32 - 3.0
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        let mut s = FrameScratch::new(Threads::All);
+        let mut o = Vec::new();
+        for (name, f) in [("fnet", 0), ("inet", 1), ("scorer", 2)] {
+            let mut run = || match f {
+                0 => net.run_fnet(&v, 480, 640, &mut s, &mut o).unwrap(),
+                1 => net.run_inet(&v, 480, 640, &mut s, &mut o).unwrap(),
+                _ => net.run_scorer(&v, 480, 640, &mut s, &mut o).unwrap(),
+            };
+            run();
+            let t = std::time::Instant::now();
+            for _ in 0..3 {
+                run();
+            }
+            eprintln!("{name}: {:.1} ms", t.elapsed().as_secs_f64() / 3.0 * 1e3);
+        }
+    }
+}

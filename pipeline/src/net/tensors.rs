@@ -118,6 +118,100 @@ impl StateDict {
         }
     }
 
+    /// Random weights with every key and shape of network.md §8.2 for the given sizes, for
+    /// benchmarks and allocation tests (not a trained network). Weights are uniform in
+    /// `±sqrt(3 / fan_in)` (unit-variance outputs), biases in `±0.1`, LayerNorm scales near 1;
+    /// deterministic for a seed.
+    pub fn random(dims: super::NetDims, seed: u64) -> StateDict {
+        let mut rng = super::SplitMix64(seed);
+        let mut tensors = BTreeMap::new();
+        let mut add = |key: String, shape: Vec<usize>| {
+            let n: usize = shape.iter().product();
+            let fan_in: usize = shape.iter().skip(1).product::<usize>().max(1);
+            let is_ln = key.contains("norm")
+                || key.contains("gru.0")
+                || key.contains("gru.2")
+                || key.contains("corr.3");
+            let data = (0..n)
+                .map(|_| {
+                    let u = super::Uniforms::next_uniform(&mut rng) as f32 * 2.0 - 1.0;
+                    if shape.len() == 1 && is_ln && key.ends_with("weight") {
+                        1.0 + 0.1 * u
+                    } else if shape.len() == 1 {
+                        0.1 * u
+                    } else {
+                        u * (3.0 / fan_in as f32).sqrt()
+                    }
+                })
+                .collect();
+            tensors.insert(key, Tensor::f32(shape, data));
+        };
+        let super::NetDims {
+            bins,
+            dim,
+            dim_fnet,
+            dim_inet,
+            corr_dim,
+        } = dims;
+        for (enc, out) in [("fnet", dim_fnet), ("inet", dim_inet)] {
+            let p = format!("patchify.{enc}");
+            let mut conv = |name: String, o: usize, i: usize, k: usize| {
+                add(format!("{name}.weight"), vec![o, i, k, k]);
+                add(format!("{name}.bias"), vec![o]);
+            };
+            conv(format!("{p}.conv1"), dim, bins, 7);
+            for b in 0..2 {
+                conv(format!("{p}.layer1.{b}.conv1"), dim, dim, 3);
+                conv(format!("{p}.layer1.{b}.conv2"), dim, dim, 3);
+            }
+            conv(format!("{p}.layer2.0.conv1"), 2 * dim, dim, 3);
+            conv(format!("{p}.layer2.0.conv2"), 2 * dim, 2 * dim, 3);
+            conv(format!("{p}.layer2.0.downsample.0"), 2 * dim, dim, 1);
+            conv(format!("{p}.layer2.1.conv1"), 2 * dim, 2 * dim, 3);
+            conv(format!("{p}.layer2.1.conv2"), 2 * dim, 2 * dim, 3);
+            conv(format!("{p}.conv2"), out, 2 * dim, 1);
+        }
+        for (i, (o, c)) in [(8, bins), (16, 8), (32, 16), (1, 32)]
+            .into_iter()
+            .enumerate()
+        {
+            add(
+                format!("patchify.scorer.scorer.{}.weight", 2 * i),
+                vec![o, c, 3, 3],
+            );
+            add(format!("patchify.scorer.scorer.{}.bias", 2 * i), vec![o]);
+        }
+        let d = dim_inet;
+        let mut lin = |k: &str, o: usize, i: usize| {
+            add(format!("update.{k}.weight"), vec![o, i]);
+            add(format!("update.{k}.bias"), vec![o]);
+        };
+        lin("corr.0", d, corr_dim);
+        for k in ["corr.2", "corr.5", "c1.0", "c1.2", "c2.0", "c2.2"] {
+            lin(k, d, d);
+        }
+        for a in ["agg_kk", "agg_ij"] {
+            for f in ["f", "g", "h"] {
+                lin(&format!("{a}.{f}"), d, d);
+            }
+        }
+        for g in ["gru.1", "gru.3"] {
+            for f in ["gate.0", "res.0", "res.2"] {
+                lin(&format!("{g}.{f}"), d, d);
+            }
+        }
+        lin("d.1", 2, d);
+        lin("w.1", 2, d);
+        for k in ["norm", "corr.3", "gru.0", "gru.2"] {
+            add(format!("update.{k}.weight"), vec![d]);
+            add(format!("update.{k}.bias"), vec![d]);
+        }
+        StateDict {
+            tensors,
+            format: SourceFormat::Safetensors,
+        }
+    }
+
     /// The dtypes present, for reporting.
     pub fn dtypes(&self) -> Vec<DType> {
         let mut d: Vec<DType> = self.tensors.values().map(|t| t.dtype).collect();
