@@ -11,6 +11,7 @@
 // `!(x > 0.0)` is deliberate throughout: it is true for NaN, which must be rejected too.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+mod check_image;
 mod error;
 mod formats;
 mod model;
@@ -19,6 +20,7 @@ mod rig;
 pub mod stereo_rectify;
 mod yaml;
 
+pub use check_image::{LINE_RGB, OFF_RGB, ON_RGB, RgbImage, line_spacing, render_check_image};
 pub use error::{CalibError, Result};
 pub use formats::{
     Format, LoadOptions, SDEVO_FORMAT_VERSION, load, load_arg, load_pair, load_pair_with,

@@ -137,7 +137,8 @@ impl RectifyMap {
         for ev in events {
             let e = self.table[self.index(ev.x, ev.y)];
             // Write unconditionally and advance only for kept events: no data-dependent branch.
-            // `kept` never exceeds the index of the current event, so it is in bounds.
+            // `kept` never exceeds the index of the current event, so it is in bounds. (Unchecked
+            // indexing measured no faster on the bench machine, so the bounds checks stay.)
             spare[kept] = MaybeUninit::new(RectifiedEvent {
                 t: ev.t,
                 x: e[0],

@@ -1,0 +1,71 @@
+//! Per-event rectification throughput (issue 4): the table lookup against two peers measured
+//! in the same run, a plain copy of the same events (the memory-bandwidth bound) and the exact
+//! per-event undistortion without a table.
+
+use std::hint::black_box;
+use std::path::Path;
+
+use calib::{RectifiedEvent, RectifyMap};
+use criterion::{Criterion, Throughput, criterion_group, criterion_main};
+use events::{CameraId, Event, Polarity};
+
+/// 200 000 events: about one 100 ms tick of a busy 640x480 scene.
+const N: usize = 200_000;
+
+fn events(w: u16, h: u16) -> Vec<Event> {
+    // xorshift: deterministic, uniform over the sensor (the worst case for table locality).
+    let mut s = 0x9E37_79B9_7F4A_7C15u64;
+    (0..N)
+        .map(|i| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            Event::new(
+                i as i64,
+                (s % w as u64) as u16,
+                ((s >> 32) % h as u64) as u16,
+                Polarity::from_bit((s >> 20) as u32 & 1),
+            )
+        })
+        .collect()
+}
+
+fn rectify(c: &mut Criterion) {
+    let dir =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/data/calib/esvo2/zurich_city_04_a");
+    let rig = calib::load(&dir).expect("committed DSEC fixture");
+    let map = RectifyMap::new(&rig, CameraId::Left);
+    let evs = events(640, 480);
+    let mut out: Vec<RectifiedEvent> = Vec::with_capacity(N);
+    let mut copy: Vec<Event> = Vec::with_capacity(N);
+    let mut g = c.benchmark_group("rectify_dsec_640x480");
+    g.throughput(Throughput::Elements(N as u64));
+    g.bench_function("table", |b| {
+        b.iter(|| {
+            out.clear();
+            black_box(map.rectify_events_into(black_box(&evs), &mut out))
+        })
+    });
+    g.bench_function("memcpy_events", |b| {
+        b.iter(|| {
+            copy.clear();
+            copy.extend_from_slice(black_box(&evs));
+            black_box(copy.len())
+        })
+    });
+    g.bench_function("exact_undistort", |b| {
+        b.iter(|| {
+            let mut kept = 0usize;
+            for ev in black_box(&evs) {
+                if let Ok(p) = rig.rectify_point(CameraId::Left, [ev.x as f64, ev.y as f64]) {
+                    kept += black_box(p)[0].is_finite() as usize;
+                }
+            }
+            kept
+        })
+    });
+    g.finish();
+}
+
+criterion_group!(benches, rectify);
+criterion_main!(benches);
