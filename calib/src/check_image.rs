@@ -118,8 +118,8 @@ pub fn render_check_image(
                 // At least 40 % brightness so single events stay visible.
                 let k = 0.4 + 0.6 * (c as f32 / max_count).sqrt();
                 let i = (y * width as usize + x0 as usize + x) * 3;
-                for ch in 0..3 {
-                    img.pixels[i + ch] = (base[ch] as f32 * k) as u8;
+                for (dst, c) in img.pixels[i..i + 3].iter_mut().zip(base) {
+                    *dst = (c as f32 * k) as u8;
                 }
             }
         }
