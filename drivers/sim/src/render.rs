@@ -1,0 +1,444 @@
+//! Anti-aliased rendering of log irradiance through a distorted camera by ray casting.
+//!
+//! Every raw pixel keeps its undistorted ray (computed once), so distortion costs nothing per
+//! frame. Per frame, each quad is clipped to the near plane and bounded in normalised image
+//! coordinates, and each 16×16 tile keeps the quads that can cover it: a pixel then tests only a
+//! handful of candidates. Textures are mip-mapped (trilinear, level from the pixel footprint),
+//! and pixels on a silhouette or crease (a 4-neighbour sees another surface) are supersampled
+//! with four rotated-grid rays, so moving edges change pixel values continuously.
+
+use nalgebra::{Isometry3, Vector3};
+
+use crate::SimError;
+use crate::camera::Lens;
+use crate::scene::Scene;
+
+/// Tile width and height in pixels for candidate culling.
+const TILE: usize = 16;
+/// Near clipping distance (z in the camera frame), metres.
+const NEAR_Z: f64 = 0.01;
+/// Surface id of the sky.
+pub(crate) const SKY: u32 = u32::MAX;
+/// Rotated-grid supersampling offsets in pixels (4 rooks; Akenine-Möller, Real-Time Rendering).
+const SUBSAMPLES: [(f64, f64); 4] = [
+    (-0.125, -0.375),
+    (0.375, -0.125),
+    (0.125, 0.375),
+    (-0.375, 0.125),
+];
+
+/// The undistorted ray of every raw pixel and the tile bounds, computed once per camera.
+#[derive(Debug)]
+pub struct CameraRays {
+    width: usize,
+    height: usize,
+    /// Normalised coordinates `(x/z, y/z)` per pixel, row-major.
+    rays: Vec<[f64; 2]>,
+    /// Size of a pixel in normalised coordinates (≈ 1/f, larger where the lens compresses).
+    pix_scale: Vec<f32>,
+    tiles_x: usize,
+    tiles_y: usize,
+    /// `[x_min, x_max, y_min, y_max]` of each tile's rays (one pixel margin), normalised.
+    tile_bounds: Vec<[f64; 4]>,
+}
+
+impl CameraRays {
+    /// Undistorts every pixel of `lens`. Fails when the distortion cannot be inverted somewhere
+    /// on the sensor (a non-monotonic radtan polynomial).
+    pub fn new(lens: &Lens) -> Result<CameraRays, SimError> {
+        let (w, h) = (lens.width as usize, lens.height as usize);
+        let mut rays = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let r = lens
+                    .unproject([x as f64, y as f64])
+                    .ok_or(SimError::BadLens {
+                        reason: format!(
+                            "radtan distortion {:?} cannot be inverted at pixel ({x}, {y})",
+                            lens.coeffs
+                        ),
+                    })?;
+                rays.push(r);
+            }
+        }
+        let at = |x: usize, y: usize| rays[y * w + x];
+        let mut pix_scale = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let (xa, xb) = (x.saturating_sub(1), (x + 1).min(w - 1));
+                let (ya, yb) = (y.saturating_sub(1), (y + 1).min(h - 1));
+                let dx = (at(xb, y)[0] - at(xa, y)[0]) / (xb - xa).max(1) as f64;
+                let dy = (at(x, yb)[1] - at(x, ya)[1]) / (yb - ya).max(1) as f64;
+                pix_scale.push((dx.abs() * dy.abs()).sqrt() as f32);
+            }
+        }
+        let (tiles_x, tiles_y) = (w.div_ceil(TILE), h.div_ceil(TILE));
+        let mut tile_bounds = Vec::with_capacity(tiles_x * tiles_y);
+        for ty in 0..tiles_y {
+            for tx in 0..tiles_x {
+                let mut b = [f64::MAX, f64::MIN, f64::MAX, f64::MIN];
+                for y in (ty * TILE).saturating_sub(1)..((ty + 1) * TILE + 1).min(h) {
+                    for x in (tx * TILE).saturating_sub(1)..((tx + 1) * TILE + 1).min(w) {
+                        let r = at(x, y);
+                        b = [
+                            b[0].min(r[0]),
+                            b[1].max(r[0]),
+                            b[2].min(r[1]),
+                            b[3].max(r[1]),
+                        ];
+                    }
+                }
+                tile_bounds.push(b);
+            }
+        }
+        Ok(CameraRays {
+            width: w,
+            height: h,
+            rays,
+            pix_scale,
+            tiles_x,
+            tiles_y,
+            tile_bounds,
+        })
+    }
+
+    /// Sensor width in pixels.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// Sensor height in pixels.
+    pub fn height(&self) -> usize {
+        self.height
+    }
+
+    /// Normalised ray `(x/z, y/z)` of integer pixel `(x, y)`.
+    pub fn ray(&self, x: usize, y: usize) -> [f64; 2] {
+        self.rays[y * self.width + x]
+    }
+
+    /// Normalised ray at a sub-pixel position, by the local derivative of the ray grid.
+    #[inline]
+    fn ray_at(&self, x: usize, y: usize, dx: f64, dy: f64) -> [f64; 2] {
+        let w = self.width;
+        let (xa, xb) = (x.saturating_sub(1), (x + 1).min(w - 1));
+        let (ya, yb) = (y.saturating_sub(1), (y + 1).min(self.height - 1));
+        let r = self.rays[y * w + x];
+        let (rxa, rxb) = (self.rays[y * w + xa], self.rays[y * w + xb]);
+        let (rya, ryb) = (self.rays[ya * w + x], self.rays[yb * w + x]);
+        let sx = dx / (xb - xa).max(1) as f64;
+        let sy = dy / (yb - ya).max(1) as f64;
+        [
+            r[0] + sx * (rxb[0] - rxa[0]) + sy * (ryb[0] - rya[0]),
+            r[1] + sx * (rxb[1] - rxa[1]) + sy * (ryb[1] - rya[1]),
+        ]
+    }
+}
+
+/// A quad transformed into the camera frame for one frame.
+#[derive(Copy, Clone, Debug)]
+struct CamQuad {
+    o: Vector3<f64>,
+    u: Vector3<f64>,
+    v: Vector3<f64>,
+    n: Vector3<f64>,
+    n_dot_o: f64,
+    size: [f64; 2],
+    /// Lambertian shading × albedo × irradiance.
+    shade: f32,
+    texture: usize,
+    inv_texel: f64,
+    log2_inv_texel: f32,
+    offset: [f64; 2],
+    id: u32,
+    /// Smallest z of the clipped quad: no ray can hit it nearer (candidates are tested in this
+    /// order, so a pixel stops at the first quad farther than its best hit).
+    z_min: f64,
+}
+
+/// What one frame looks like from one camera, for a range of tile rows: reused between frames.
+#[derive(Debug, Default)]
+pub struct FrameGeometry {
+    quads: Vec<CamQuad>,
+    bounds: Vec<[f64; 4]>,
+    /// Per tile in `tile_rows`: candidate quad indices `cand[start[i]..start[i+1]]`.
+    cand: Vec<u32>,
+    start: Vec<usize>,
+    tile_row0: usize,
+    /// Rotation `world_from_cam` (for sky directions).
+    world_from_cam_rot: nalgebra::Rotation3<f64>,
+    irradiance: f32,
+    sky: [f32; 2],
+}
+
+impl FrameGeometry {
+    /// Transforms the scene into the camera at `t_s` and bins quads into tiles for pixel rows
+    /// `rows` (the rows one thread renders, plus one above and below).
+    pub fn prepare(
+        &mut self,
+        scene: &Scene,
+        rays: &CameraRays,
+        world_from_cam: &Isometry3<f64>,
+        t_s: f64,
+        irradiance_scale: f32,
+        rows: std::ops::Range<usize>,
+    ) {
+        self.quads.clear();
+        self.bounds.clear();
+        let cam_from_world = world_from_cam.inverse();
+        let light = &scene.lighting;
+        let mut id = 0u32;
+        for obj in &scene.objects {
+            let world_from_obj = obj.motion.world_from_object(t_s);
+            let cam_from_obj = cam_from_world * world_from_obj;
+            for q in &obj.quads {
+                id += 1;
+                let corners = q
+                    .corners()
+                    .map(|c| cam_from_obj.transform_point(&c.into()).coords);
+                let Some((bound, z_min)) = clipped_bounds(&corners) else {
+                    continue;
+                };
+                let u = cam_from_obj.transform_vector(&q.u_axis);
+                let v = cam_from_obj.transform_vector(&q.v_axis);
+                let n = u.cross(&v);
+                let o = corners[0];
+                let n_world = world_from_obj.transform_vector(&q.u_axis.cross(&q.v_axis));
+                // Double-sided Lambert: the side the camera sees faces the light or not.
+                let facing = if n.dot(&o) < 0.0 { 1.0 } else { -1.0 };
+                let lambert = (facing * n_world.dot(&light.to_light)).max(0.0) as f32;
+                let shade = (light.ambient + (1.0 - light.ambient) * lambert)
+                    * q.surface.albedo
+                    * light.irradiance
+                    * irradiance_scale;
+                let inv_texel = 1.0 / q.surface.texel_m;
+                self.quads.push(CamQuad {
+                    o,
+                    u,
+                    v,
+                    n,
+                    n_dot_o: n.dot(&o),
+                    size: q.size_m,
+                    shade,
+                    texture: q.surface.texture,
+                    inv_texel,
+                    log2_inv_texel: inv_texel.log2() as f32,
+                    offset: q.surface.offset_texels,
+                    id: id - 1,
+                    z_min,
+                });
+                self.bounds.push(bound);
+            }
+        }
+        // Near to far, so tile lists come out sorted by z_min. Ties keep scene order (stable
+        // sort), so the result does not depend on anything but the scene and the pose.
+        let mut order: Vec<usize> = (0..self.quads.len()).collect();
+        order.sort_by(|&a, &b| self.quads[a].z_min.total_cmp(&self.quads[b].z_min));
+        self.quads = order.iter().map(|&i| self.quads[i]).collect();
+        self.bounds = order.iter().map(|&i| self.bounds[i]).collect();
+        self.world_from_cam_rot = world_from_cam.rotation.to_rotation_matrix();
+        self.irradiance = light.irradiance * irradiance_scale;
+        self.sky = light.sky;
+        // Tile lists for the tile rows covering `rows`.
+        let tr0 = rows.start / TILE;
+        let tr1 = rows.end.div_ceil(TILE).min(rays.tiles_y);
+        self.tile_row0 = tr0;
+        self.cand.clear();
+        self.start.clear();
+        for ty in tr0..tr1 {
+            for tx in 0..rays.tiles_x {
+                self.start.push(self.cand.len());
+                let t = rays.tile_bounds[ty * rays.tiles_x + tx];
+                for (i, b) in self.bounds.iter().enumerate() {
+                    if b[0] <= t[1] && b[1] >= t[0] && b[2] <= t[3] && b[3] >= t[2] {
+                        self.cand.push(i as u32);
+                    }
+                }
+            }
+        }
+        self.start.push(self.cand.len());
+    }
+
+    #[inline]
+    fn candidates(&self, rays: &CameraRays, x: usize, y: usize) -> &[u32] {
+        let i = (y / TILE - self.tile_row0) * rays.tiles_x + x / TILE;
+        &self.cand[self.start[i]..self.start[i + 1]]
+    }
+
+    /// Irradiance (linear) seen along normalised ray `r`, and the surface id (or [`SKY`]).
+    #[inline]
+    fn shade_ray(&self, scene: &Scene, cand: &[u32], r: [f64; 2], pix_scale: f32) -> (f32, u32) {
+        let rv = Vector3::new(r[0], r[1], 1.0);
+        let mut best = f64::MAX;
+        let mut hit: Option<(usize, f64, f64, f64)> = None;
+        for &qi in cand {
+            let q = &self.quads[qi as usize];
+            if q.z_min >= best {
+                break;
+            }
+            let denom = q.n.dot(&rv);
+            if denom.abs() < 1e-12 {
+                continue;
+            }
+            let s = q.n_dot_o / denom;
+            if s <= NEAR_Z || s >= best {
+                continue;
+            }
+            let rel = rv * s - q.o;
+            let a = rel.dot(&q.u);
+            let b = rel.dot(&q.v);
+            if a >= 0.0 && a <= q.size[0] && b >= 0.0 && b <= q.size[1] {
+                best = s;
+                hit = Some((qi as usize, s, a, b));
+            }
+        }
+        match hit {
+            Some((qi, s, a, b)) => {
+                let q = &self.quads[qi];
+                let norm2 = rv.norm_squared();
+                // cos of incidence; footprint stretches by 1/cos along one axis: use the
+                // geometric mean (√) so grazing floors are neither aliased nor over-blurred.
+                let cos = ((q.n.dot(&rv)).abs() / norm2.sqrt()).max(0.02) as f32;
+                let footprint = (s as f32) * pix_scale * norm2.sqrt() as f32;
+                let lod = fast_log2(footprint) + q.log2_inv_texel - 0.5 * fast_log2(cos);
+                let tex = &scene.textures[q.texture];
+                let value = tex.sample(
+                    a * q.inv_texel + q.offset[0],
+                    b * q.inv_texel + q.offset[1],
+                    lod,
+                );
+                (q.shade * value, q.id)
+            }
+            None => {
+                let d = self.world_from_cam_rot * rv;
+                let elev = (d.z / d.norm()).max(0.0) as f32;
+                (
+                    self.irradiance * (self.sky[0] + (self.sky[1] - self.sky[0]) * elev),
+                    SKY,
+                )
+            }
+        }
+    }
+
+    /// Linear irradiance and surface id at pixel `(x, y)` (centre ray).
+    #[inline]
+    pub(crate) fn pixel(&self, scene: &Scene, rays: &CameraRays, x: usize, y: usize) -> (f32, u32) {
+        let i = y * rays.width + x;
+        self.shade_ray(
+            scene,
+            self.candidates(rays, x, y),
+            rays.rays[i],
+            rays.pix_scale[i],
+        )
+    }
+
+    /// Mean linear irradiance over the centre and four rotated-grid sub-pixel rays.
+    pub(crate) fn pixel_supersampled(
+        &self,
+        scene: &Scene,
+        rays: &CameraRays,
+        x: usize,
+        y: usize,
+        centre: f32,
+    ) -> f32 {
+        let cand = self.candidates(rays, x, y);
+        let ps = rays.pix_scale[y * rays.width + x];
+        let mut sum = centre;
+        for (dx, dy) in SUBSAMPLES {
+            sum += self.shade_ray(scene, cand, rays.ray_at(x, y, dx, dy), ps).0;
+        }
+        sum * 0.2
+    }
+}
+
+/// Bounds in normalised coordinates of a camera-frame polygon clipped to `z ≥ NEAR_Z`;
+/// `None` when it lies entirely behind.
+fn clipped_bounds(corners: &[Vector3<f64>; 4]) -> Option<([f64; 4], f64)> {
+    let mut b = [f64::MAX, f64::MIN, f64::MAX, f64::MIN];
+    let mut any = false;
+    let mut z_min = f64::MAX;
+    let mut add = |p: &Vector3<f64>| {
+        let (x, y) = (p.x / p.z, p.y / p.z);
+        b = [b[0].min(x), b[1].max(x), b[2].min(y), b[3].max(y)];
+        z_min = z_min.min(p.z);
+        any = true;
+    };
+    for i in 0..4 {
+        let (p, q) = (&corners[i], &corners[(i + 1) % 4]);
+        if p.z >= NEAR_Z {
+            add(p);
+        }
+        if (p.z >= NEAR_Z) != (q.z >= NEAR_Z) {
+            let t = (NEAR_Z - p.z) / (q.z - p.z);
+            add(&(p + (q - p) * t));
+        }
+    }
+    any.then_some((b, z_min))
+}
+
+/// log₂ for positive finite `x` to ±0.0014 (exponent plus a least-squares cubic on the mantissa): the mip
+/// level only needs to vary smoothly, and the libm call was 7 % of a frame.
+#[inline]
+fn fast_log2(x: f32) -> f32 {
+    let bits = x.to_bits();
+    let e = ((bits >> 23) & 0xFF) as i32 - 127;
+    let m = f32::from_bits((bits & 0x007F_FFFF) | 0x3F80_0000); // [1, 2)
+    let p = -2.133_886_6 + (3.010_851 + (-1.029_558_4 + 0.153_924_65 * m) * m) * m;
+    e as f32 + p
+}
+
+/// Renders rows `y0..y1` of log irradiance `ln(E + eps)` into `out` (row-major, `(y1−y0)·W`).
+/// `scratch_e`/`scratch_id` are reused buffers.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn render_rows(
+    geom: &FrameGeometry,
+    scene: &Scene,
+    rays: &CameraRays,
+    y0: usize,
+    y1: usize,
+    log_eps: f32,
+    out: &mut [f32],
+    scratch_e: &mut Vec<f32>,
+    scratch_id: &mut Vec<u32>,
+) {
+    let w = rays.width;
+    let ya = y0.saturating_sub(1);
+    let yb = (y1 + 1).min(rays.height);
+    scratch_e.clear();
+    scratch_id.clear();
+    for y in ya..yb {
+        for x in 0..w {
+            let (e, id) = geom.pixel(scene, rays, x, y);
+            scratch_e.push(e);
+            scratch_id.push(id);
+        }
+    }
+    for y in y0..y1 {
+        let r = (y - ya) * w;
+        for x in 0..w {
+            let i = r + x;
+            let id = scratch_id[i];
+            let edge = (x > 0 && scratch_id[i - 1] != id)
+                || (x + 1 < w && scratch_id[i + 1] != id)
+                || (y > ya && scratch_id[i - w] != id)
+                || (y + 1 < yb && scratch_id[i + w] != id);
+            let e = if edge {
+                geom.pixel_supersampled(scene, rays, x, y, scratch_e[i])
+            } else {
+                scratch_e[i]
+            };
+            out[(y - y0) * w + x] = (e + log_eps).ln();
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn fast_log2_is_close() {
+        for k in 0..2000 {
+            let x = 1e-4f32 * 1.013f32.powi(k);
+            assert!((super::fast_log2(x) - x.log2()).abs() < 5e-3, "{x}");
+        }
+    }
+}
