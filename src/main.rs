@@ -1,1 +1,44 @@
-fn main() {}
+//! `sdevo`: stereo event cameras to metric 6-DoF poses, in one binary.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod cmd;
+
+/// Stereo deep event-camera visual odometry: drivers, recording, replay and tracking.
+#[derive(Parser, Debug)]
+#[command(name = "sdevo", version, about, propagate_version = true)]
+struct Cli {
+    /// Print only results and errors (no progress bars or per-window lines).
+    #[arg(long, short, global = true)]
+    quiet: bool,
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Describe a recording: topics, cameras, resolution, duration, event counts and rates.
+    Info(cmd::info::InfoArgs),
+    /// Play a recording through the live code path (rings and stereo synchroniser).
+    Replay(cmd::replay::ReplayArgs),
+    /// Copy a source into sdevo's recording format (rosbag2-compatible MCAP).
+    Record(cmd::record::RecordArgs),
+}
+
+fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let result = match &cli.command {
+        Command::Info(a) => cmd::info::run(a, cli.quiet),
+        Command::Replay(a) => cmd::replay::run(a, cli.quiet),
+        Command::Record(a) => cmd::record::run(a, cli.quiet),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}

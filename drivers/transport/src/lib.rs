@@ -18,5 +18,5 @@ pub mod sync;
 pub use clock::{Clock, ManualClock, Pacer, SystemClock};
 pub use pump::{PumpConfig, spawn_pump};
 pub use ring::{Msg, OverflowPolicy, RingConsumer, RingProducer, ring};
-pub use stereo::{RingConfig, StereoReceiver, TransportError};
+pub use stereo::{BatchReceiver, Delivery, RingConfig, StereoReceiver, TransportError};
 pub use sync::{OffsetEstimate, OffsetSource, StereoSync, SyncConfig, SyncStats, TimeMapping};

@@ -7,7 +7,8 @@ use std::time::Duration;
 
 use crossbeam_utils::sync::Parker;
 use events::{
-    CameraId, CameraStream, HealthSnapshot, SourceError, SourceKind, StereoWindow, StreamHealth,
+    CameraId, CameraStream, EventBatch, HealthSnapshot, SourceError, SourceKind, StereoWindow,
+    StreamHealth,
 };
 
 use crate::{
@@ -71,35 +72,41 @@ impl Default for RingConfig {
     }
 }
 
-/// Receives synchronised stereo windows from the source threads.
-pub struct StereoReceiver {
+/// What [`BatchReceiver::poll`] hands over.
+pub enum Delivery<'a> {
+    /// A batch of one camera (recycled right after the callback).
+    Batch(&'a EventBatch),
+    /// The camera's stream ended.
+    End(CameraId),
+}
+
+/// Receives the batches of every camera as they arrive, in per-camera order (no pairing).
+/// Used directly by the recorder; [`StereoReceiver`] adds the synchroniser on top.
+pub struct BatchReceiver {
     rings: Vec<(CameraId, RingConsumer, bool)>,
     health: [Option<Arc<StreamHealth>>; 2],
-    sync: StereoSync,
     parker: Parker,
     stop: Arc<AtomicBool>,
     pumps: Vec<JoinHandle<()>>,
 }
 
-impl StereoReceiver {
-    /// Starts one pump thread per stream and returns the receiver. `kind` picks the overflow
-    /// policy (live: drop oldest; replay: lossless). `pacer` paces replay to sensor time.
+impl BatchReceiver {
+    /// Starts one pump thread per stream. `kind` picks the overflow policy (live: drop oldest;
+    /// replay: lossless). `pacer` paces replay to sensor time.
     pub fn start(
         streams: Vec<Box<dyn CameraStream>>,
         kind: SourceKind,
-        mut sync_config: SyncConfig,
         rings: RingConfig,
         pacer: Option<Arc<Pacer>>,
-    ) -> Result<StereoReceiver, TransportError> {
+    ) -> Result<BatchReceiver, TransportError> {
         let ids: Vec<CameraId> = streams.iter().map(|s| s.camera()).collect();
-        match ids.as_slice() {
-            [CameraId::Left] => sync_config.stereo = false,
-            [CameraId::Left, CameraId::Right] => sync_config.stereo = true,
-            other => {
-                return Err(TransportError::Cameras(format!(
-                    "expected streams [left] or [left, right], got {other:?}"
-                )));
-            }
+        if !matches!(
+            ids.as_slice(),
+            [CameraId::Left] | [CameraId::Left, CameraId::Right]
+        ) {
+            return Err(TransportError::Cameras(format!(
+                "expected streams [left] or [left, right], got {ids:?}"
+            )));
         }
         let policy = match kind {
             SourceKind::Live => OverflowPolicy::DropOldest,
@@ -129,61 +136,58 @@ impl StereoReceiver {
             pumps.push(spawn_pump(stream, p, cfg).map_err(TransportError::Spawn)?);
             consumers.push((id, c, false));
         }
-        let sync = StereoSync::new(sync_config, health.clone());
-        Ok(StereoReceiver {
+        Ok(BatchReceiver {
             rings: consumers,
             health,
-            sync,
             parker,
             stop,
             pumps,
         })
     }
 
-    /// Blocks until the next window is ready and fills `out`. `Ok(false)` when all streams
-    /// ended and every event was delivered. On `Err` the other camera is stopped too.
-    pub fn next_window(&mut self, out: &mut StereoWindow) -> Result<bool, TransportError> {
-        // Batches taken per ring between polls: enough to amortise, few enough to interleave.
+    /// Hands every queued message to `f` (a bounded burst per camera, so both interleave);
+    /// waits up to `wait` for data when nothing is queued. Returns whether anything was
+    /// delivered. On a failed stream the other camera is stopped and the error returned.
+    pub fn poll(
+        &mut self,
+        wait: Duration,
+        mut f: impl FnMut(Delivery<'_>),
+    ) -> Result<bool, TransportError> {
+        // Batches taken per ring per call: enough to amortise, few enough to interleave.
         const BURST: usize = 8;
-        loop {
-            if self.sync.poll(out) {
-                return Ok(true);
-            }
-            if self.sync.is_finished() && self.rings.iter().all(|r| r.2) {
-                return Ok(false);
-            }
-            let mut got = false;
-            for (id, ring, ended) in &mut self.rings {
-                for _ in 0..BURST {
-                    match ring.try_pop() {
-                        Some(Msg::Batch(b)) => {
-                            got = true;
-                            self.sync.push(&b);
-                            ring.recycle(b);
-                        }
-                        Some(Msg::End) => {
-                            got = true;
-                            *ended = true;
-                            self.sync.end(*id);
-                            break;
-                        }
-                        Some(Msg::Failed(error)) => {
-                            self.stop.store(true, Ordering::Relaxed);
-                            return Err(TransportError::Source { camera: *id, error });
-                        }
-                        None => break,
+        let mut got = false;
+        for (id, ring, ended) in &mut self.rings {
+            for _ in 0..BURST {
+                match ring.try_pop() {
+                    Some(Msg::Batch(b)) => {
+                        got = true;
+                        f(Delivery::Batch(&b));
+                        ring.recycle(b);
                     }
+                    Some(Msg::End) => {
+                        got = true;
+                        *ended = true;
+                        f(Delivery::End(*id));
+                        break;
+                    }
+                    Some(Msg::Failed(error)) => {
+                        self.stop.store(true, Ordering::Relaxed);
+                        *ended = true;
+                        return Err(TransportError::Source { camera: *id, error });
+                    }
+                    None => break,
                 }
             }
-            if !got {
-                self.parker.park_timeout(Duration::from_millis(20));
-            }
         }
+        if !got && !self.all_ended() {
+            self.parker.park_timeout(wait);
+        }
+        Ok(got)
     }
 
-    /// The synchroniser's counters.
-    pub fn sync_stats(&self) -> SyncStats {
-        self.sync.stats()
+    /// Whether every stream has ended (or failed).
+    pub fn all_ended(&self) -> bool {
+        self.rings.iter().all(|r| r.2)
     }
 
     /// The health counters of camera `id` (zeros if absent).
@@ -194,6 +198,16 @@ impl StereoReceiver {
             .unwrap_or_default()
     }
 
+    /// The shared health counters (for the synchroniser).
+    pub fn health_handles(&self) -> [Option<Arc<StreamHealth>>; 2] {
+        self.health.clone()
+    }
+
+    /// Whether the source has a right camera.
+    pub fn is_stereo(&self) -> bool {
+        self.rings.len() == 2
+    }
+
     /// Batches queued per camera right now.
     pub fn depths(&self) -> Vec<(CameraId, usize)> {
         self.rings
@@ -202,17 +216,12 @@ impl StereoReceiver {
             .collect()
     }
 
-    /// Whether the source has a right camera.
-    pub fn is_stereo(&self) -> bool {
-        self.sync.config().stereo
-    }
-
     /// Asks the pumps to stop and waits for them (each finishes its current batch).
     pub fn shutdown(mut self) {
         self.stop.store(true, Ordering::Relaxed);
-        // Keep draining so a pump blocked on a full ring can finish.
         let pumps = std::mem::take(&mut self.pumps);
         for p in pumps {
+            // Keep draining so a pump blocked on a full ring can finish.
             while !p.is_finished() {
                 for (_, ring, _) in &mut self.rings {
                     while let Some(m) = ring.try_pop() {
@@ -228,8 +237,74 @@ impl StereoReceiver {
     }
 }
 
-impl Drop for StereoReceiver {
+impl Drop for BatchReceiver {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
+    }
+}
+
+/// Receives synchronised stereo windows from the source threads.
+pub struct StereoReceiver {
+    batches: BatchReceiver,
+    sync: StereoSync,
+}
+
+impl StereoReceiver {
+    /// Starts the pumps (see [`BatchReceiver::start`]) and the synchroniser. `stereo` in
+    /// `sync_config` is set from the streams given.
+    pub fn start(
+        streams: Vec<Box<dyn CameraStream>>,
+        kind: SourceKind,
+        mut sync_config: SyncConfig,
+        rings: RingConfig,
+        pacer: Option<Arc<Pacer>>,
+    ) -> Result<StereoReceiver, TransportError> {
+        let batches = BatchReceiver::start(streams, kind, rings, pacer)?;
+        sync_config.stereo = batches.is_stereo();
+        let sync = StereoSync::new(sync_config, batches.health_handles());
+        Ok(StereoReceiver { batches, sync })
+    }
+
+    /// Blocks until the next window is ready and fills `out`. `Ok(false)` when all streams
+    /// ended and every event was delivered. On `Err` the other camera is stopped too.
+    pub fn next_window(&mut self, out: &mut StereoWindow) -> Result<bool, TransportError> {
+        loop {
+            if self.sync.poll(out) {
+                return Ok(true);
+            }
+            if self.sync.is_finished() && self.batches.all_ended() {
+                return Ok(false);
+            }
+            let sync = &mut self.sync;
+            self.batches.poll(Duration::from_millis(20), |d| match d {
+                Delivery::Batch(b) => sync.push(b),
+                Delivery::End(id) => sync.end(id),
+            })?;
+        }
+    }
+
+    /// The synchroniser's counters.
+    pub fn sync_stats(&self) -> SyncStats {
+        self.sync.stats()
+    }
+
+    /// The health counters of camera `id` (zeros if absent).
+    pub fn health(&self, id: CameraId) -> HealthSnapshot {
+        self.batches.health(id)
+    }
+
+    /// Batches queued per camera right now.
+    pub fn depths(&self) -> Vec<(CameraId, usize)> {
+        self.batches.depths()
+    }
+
+    /// Whether the source has a right camera.
+    pub fn is_stereo(&self) -> bool {
+        self.sync.config().stereo
+    }
+
+    /// Asks the pumps to stop and waits for them.
+    pub fn shutdown(self) {
+        self.batches.shutdown();
     }
 }

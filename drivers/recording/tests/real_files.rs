@@ -1,0 +1,114 @@
+//! The real ROS recordings in ../shared/data/real read correctly (counts, times and digests as
+//! in ../shared/data/real/reference/decoded_summaries.json).
+
+use std::path::PathBuf;
+
+use events::{CameraId, EventBatch, EventSource, StreamStatus};
+use recording::{ReplayConfig, ReplaySource, inspect};
+
+fn shared(rel: &str) -> Option<PathBuf> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data/real")
+        .join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("shared data absent ({rel} not found next to the repository): skipping");
+        None
+    }
+}
+
+#[test]
+fn ros1_bag_with_evt3_packets_matches_openeb() {
+    let Some(p) = shared("event_camera_py/test_events_1.bag") else {
+        return;
+    };
+    let s = inspect(&p, true, |_| {}).expect("readable bag");
+    assert!(s.truncated.is_none());
+    let t = &s.topics[0];
+    assert_eq!(t.topic, "/event_camera/events");
+    assert_eq!(t.messages, 517);
+    assert_eq!(t.encoding.as_deref(), Some("evt3"));
+    assert_eq!((t.width, t.height), (640, 480));
+    assert_eq!(t.events, 343_474);
+    assert_eq!(t.events_on, 125_183);
+    assert_eq!(t.triggers, 4_157);
+    assert_eq!(
+        (t.t_start_us, t.t_end_us),
+        (Some(7_139_845), Some(9_218_023))
+    );
+    assert_eq!(t.seq_gaps, 0);
+    assert_eq!(
+        t.sha256_canonical.as_deref(),
+        Some("8b2a8821cd94ba4cba2af413408ef72bde064a42c0a8c6737c7d784c61d7ccfd")
+    );
+}
+
+#[test]
+fn ros1_bag_replays_through_event_source() {
+    let Some(p) = shared("event_camera_py/test_events_1.bag") else {
+        return;
+    };
+    let mut src = ReplaySource::new(ReplayConfig {
+        paths: vec![p],
+        ..ReplayConfig::default()
+    });
+    let info = src.open().expect("open").clone();
+    assert_eq!(
+        info.cameras.len(),
+        1,
+        "one event topic is a monocular source"
+    );
+    let mut streams = src.start().expect("start");
+    let mut b = EventBatch::with_capacity(CameraId::Left, 1 << 14);
+    let (mut n, mut first, mut last, mut trig) = (0u64, None, 0i64, Vec::new());
+    loop {
+        let st = streams[0].next_batch(&mut b).expect("batch");
+        n += b.events.len() as u64;
+        if let Some(e) = b.events.first() {
+            first.get_or_insert(e.t);
+        }
+        if let Some(e) = b.events.last() {
+            last = e.t;
+        }
+        trig.extend(b.triggers.iter().map(|t| (t.rising as u8, t.channel, t.t)));
+        if st == StreamStatus::End {
+            break;
+        }
+    }
+    assert_eq!(n, 343_474);
+    assert_eq!((first, last), (Some(7_139_845), 9_218_023));
+    assert_eq!(
+        trig[..3],
+        [(1, 6, 7_139_840), (0, 6, 7_140_340), (1, 6, 7_140_840)]
+    );
+}
+
+#[test]
+fn rosbag2_mcap_with_ros2idl_schema_is_read() {
+    let Some(p) = shared("event_camera_py/test_events_2/test_events_2_0.mcap") else {
+        return;
+    };
+    let s = inspect(&p, false, |_| {}).expect("readable mcap");
+    assert!(s.truncated.is_none());
+    assert_eq!(s.topics.len(), 1);
+    let t = &s.topics[0];
+    assert_eq!(t.topic, "/event_camera/events");
+    assert_eq!(t.type_name, "event_camera_msgs/msg/EventPacket");
+    assert_eq!(t.messages, 100);
+    assert_eq!((t.width, t.height), (346, 260));
+    assert_eq!(t.encoding.as_deref(), Some("libcaer_cmp"));
+    // The ros2idl schema was parsed and accepted; only the libcaer_cmp decoder is missing
+    // (the event-formats issue), and that is said, not hidden.
+    let problem = t.problem.as_deref().unwrap_or("");
+    assert!(problem.contains("libcaer_cmp"), "{problem}");
+    assert!(s.metadata.contains_key("rosbag2"));
+    let e = ReplaySource::new(ReplayConfig {
+        paths: vec![p],
+        ..ReplayConfig::default()
+    })
+    .open()
+    .err()
+    .expect("no decoder");
+    assert!(e.to_string().contains("libcaer_cmp"), "{e}");
+}

@@ -1,0 +1,6 @@
+//! The subcommands. Each module owns its clap arguments and a `run` function.
+
+pub mod common;
+pub mod info;
+pub mod record;
+pub mod replay;
