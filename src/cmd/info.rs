@@ -112,6 +112,9 @@ fn to_json(file: &std::path::Path, s: &RecordingSummary) -> Value {
 /// Runs `sdevo info`.
 pub fn run(args: &InfoArgs, quiet: bool) -> Result<()> {
     for file in &args.files {
+        if !file.exists() {
+            anyhow::bail!("{}: no such file", file.display());
+        }
         let len = std::fs::metadata(file)
             .with_context(|| format!("{}", file.display()))?
             .len();

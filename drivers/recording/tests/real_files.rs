@@ -107,8 +107,6 @@ fn rosbag2_mcap_with_ros2idl_schema_is_read() {
         paths: vec![p],
         ..ReplayConfig::default()
     })
-    .open()
-    .err()
-    .expect("no decoder");
+    .open().expect_err("no decoder");
     assert!(e.to_string().contains("libcaer_cmp"), "{e}");
 }
