@@ -43,6 +43,21 @@ impl Lens {
         ]
     }
 
+    /// The same camera as a `calib` model.
+    pub fn to_calib(&self) -> calib::CameraModel {
+        calib::CameraModel::PinholeRadtan(calib::PinholeRadtan {
+            width: self.width,
+            height: self.height,
+            pinhole: calib::Pinhole {
+                fx: self.fx,
+                fy: self.fy,
+                cx: self.cx,
+                cy: self.cy,
+            },
+            coeffs: self.coeffs,
+        })
+    }
+
     /// Projects a point in this camera's frame (metres) to a raw pixel; `None` behind the camera
     /// (`z ≤ 1 mm`).
     #[inline]
@@ -280,6 +295,23 @@ impl Rig {
         }
     }
 
+    /// The pair as a `calib::StereoRig`, rectified with Bouguet's method (OpenCV
+    /// `stereoRectify` semantics, `alpha = 0`, zero disparity at infinity).
+    pub fn to_calib(&self, name: &str) -> Result<calib::StereoRig, SimError> {
+        let m = self.cam_right_from_cam_left.to_homogeneous();
+        let extrinsics = calib::RigidTransform {
+            rotation: m.fixed_view::<3, 3>(0, 0).into_owned(),
+            translation_m: m.fixed_view::<3, 1>(0, 3).into_owned(),
+        };
+        Ok(calib::StereoRig::from_bouguet(
+            name,
+            self.left.to_calib(),
+            self.right.to_calib(),
+            extrinsics,
+            &calib::RectifyOptions::default(),
+        )?)
+    }
+
     /// Distance between the camera centres in metres.
     pub fn baseline_m(&self) -> f64 {
         self.cam_right_from_cam_left
@@ -313,6 +345,25 @@ mod tests {
                     "{name}: {p:?} vs {u},{v}"
                 );
             }
+        }
+    }
+
+    #[test]
+    fn lens_agrees_with_calib_and_the_rig_rectifies() {
+        for name in PRESET_NAMES {
+            let p = CameraPreset::by_name(name).unwrap();
+            let rig = Rig::from_preset(&p, p.baseline_m, 0.5, 11).unwrap();
+            let model = rig.right.to_calib();
+            for &pt in &[[0.3, -0.2, 1.5], [-0.5, 0.4, 2.0], [0.0, 0.0, 3.0]] {
+                let a = rig.right.project(&Vector3::from(pt)).unwrap();
+                let b = model.project(pt).unwrap();
+                assert!(
+                    (a[0] - b[0]).abs() < 1e-9 && (a[1] - b[1]).abs() < 1e-9,
+                    "{name}: {a:?} vs {b:?}"
+                );
+            }
+            let stereo = rig.to_calib("test").unwrap();
+            assert!((stereo.baseline_m() - p.baseline_m).abs() < 1e-9, "{name}");
         }
     }
 

@@ -79,6 +79,9 @@ pub enum SimError {
         /// The allowed range, in words.
         allowed: String,
     },
+    /// The simulated pair could not be turned into a `calib` rig (rectification failed).
+    #[error("calibration of the simulated rig: {0}")]
+    Calibration(#[from] calib::CalibError),
     /// The lens model cannot be inverted over the sensor.
     #[error("camera model: {reason}")]
     BadLens {
@@ -199,6 +202,7 @@ pub struct Simulator {
     scene: Arc<Scene>,
     trajectory: Arc<Trajectory>,
     rig: Rig,
+    stereo: calib::StereoRig,
     rays: [Arc<CameraRays>; 2],
 }
 
@@ -256,6 +260,7 @@ impl Simulator {
         let baseline_m = config.baseline_m.unwrap_or(preset.baseline_m);
         let rig = Rig::from_preset(&preset, baseline_m, config.rig_rotation_deg, config.seed)?;
         let trajectory = Trajectory::new(kind, &scene.viewpoint, config.duration_s, config.seed);
+        let stereo = rig.to_calib(&format!("sim:{}", scene.name))?;
         let rays = [
             Arc::new(CameraRays::new(&rig.left)?),
             Arc::new(CameraRays::new(&rig.right)?),
@@ -267,6 +272,7 @@ impl Simulator {
             scene: Arc::new(scene),
             trajectory: Arc::new(trajectory),
             rig,
+            stereo,
             rays,
         })
     }
@@ -299,6 +305,12 @@ impl Simulator {
     /// The stereo rig.
     pub fn rig(&self) -> &Rig {
         &self.rig
+    }
+
+    /// The rig as `calib` sees it: the raw models, the extrinsics and a Bouguet rectification
+    /// (what is embedded in recordings and what the pipeline rectifies with).
+    pub fn stereo_rig(&self) -> &calib::StereoRig {
+        &self.stereo
     }
 
     /// Simulated duration in µs.

@@ -6,8 +6,8 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant, SystemTime, UNIX_EPOCH};
 
 use events::{
-    CameraId, CameraStream, EmbeddedCalibration, Event, EventBatch, EventSource, HealthSnapshot,
-    HostTime, SensorTime, SourceError, SourceInfo, SourceKind, StreamHealth, StreamStatus,
+    CameraId, CameraStream, Event, EventBatch, EventSource, HealthSnapshot, HostTime, SensorTime,
+    SourceError, SourceInfo, SourceKind, StreamHealth, StreamStatus,
 };
 
 use crate::camsim::CameraSim;
@@ -47,45 +47,6 @@ impl SimSource {
     }
 }
 
-/// The rig as a Kalibr `camchain.yaml` (datasets.md §5.2): what `calib` parses for embedded
-/// calibrations. `T_cn_cnm1` of cam1 is `cam_right_from_cam_left`.
-pub fn kalibr_camchain(sim: &Simulator) -> String {
-    let rig = sim.rig();
-    let mut out = String::new();
-    for (k, id) in CameraId::BOTH.iter().enumerate() {
-        let l = rig.lens(*id);
-        out += &format!("cam{k}:\n");
-        if k == 1 {
-            let m = rig.cam_right_from_cam_left.to_homogeneous();
-            out += "  T_cn_cnm1:\n";
-            for r in 0..4 {
-                out += &format!(
-                    "  - [{:.17e}, {:.17e}, {:.17e}, {:.17e}]\n",
-                    m[(r, 0)],
-                    m[(r, 1)],
-                    m[(r, 2)],
-                    m[(r, 3)]
-                );
-            }
-        }
-        out += &format!("  cam_overlaps: [{}]\n", 1 - k);
-        out += "  camera_model: pinhole\n";
-        let c = l.coeffs;
-        out += &format!(
-            "  distortion_coeffs: [{:.17e}, {:.17e}, {:.17e}, {:.17e}]\n",
-            c[0], c[1], c[2], c[3]
-        );
-        out += "  distortion_model: radtan\n";
-        out += &format!(
-            "  intrinsics: [{:.17e}, {:.17e}, {:.17e}, {:.17e}]\n",
-            l.fx, l.fy, l.cx, l.cy
-        );
-        out += &format!("  resolution: [{}, {}]\n", l.width, l.height);
-        out += &format!("  rostopic: /sim/{}/events\n", id.name());
-    }
-    out
-}
-
 impl EventSource for SimSource {
     fn open(&mut self) -> Result<&SourceInfo, SourceError> {
         if self.info.is_none() {
@@ -101,10 +62,7 @@ impl EventSource for SimSource {
                     .map(|&id| self.sim.camera_info(id))
                     .collect(),
                 shared_clock: true,
-                calibration: Some(EmbeddedCalibration {
-                    format: "kalibr".into(),
-                    text: kalibr_camchain(&self.sim),
-                }),
+                calibration: Some(calib::to_embedded(self.sim.stereo_rig())),
                 ground_truth: self.sim.ground_truth(),
             });
         }
