@@ -25,6 +25,8 @@ enum Command {
     Replay(cmd::replay::ReplayArgs),
     /// Copy a source into sdevo's recording format (rosbag2-compatible MCAP).
     Record(cmd::record::RecordArgs),
+    /// Inspect a stereo calibration; check rectification on a recording.
+    Calib(cmd::calib::CalibArgs),
 }
 
 fn main() -> ExitCode {
@@ -33,6 +35,7 @@ fn main() -> ExitCode {
         Command::Info(a) => cmd::info::run(a, cli.quiet),
         Command::Replay(a) => cmd::replay::run(a, cli.quiet),
         Command::Record(a) => cmd::record::run(a, cli.quiet),
+        Command::Calib(a) => cmd::calib::run(a, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

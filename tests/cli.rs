@@ -4,7 +4,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 fn sdevo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sdevo")).args(args).output().expect("run sdevo")
+    Command::new(env!("CARGO_BIN_EXE_sdevo"))
+        .args(args)
+        .output()
+        .expect("run sdevo")
 }
 
 fn bundled() -> PathBuf {
@@ -18,24 +21,39 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn text(o: &Output) -> String {
-    format!("{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr))
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
 }
 
 #[test]
 fn info_json_describes_the_bundled_recording() {
     let p = bundled();
-    let o = sdevo(&["info", p.to_str().expect("utf-8 path"), "--json", "--digest"]);
+    let o = sdevo(&[
+        "info",
+        p.to_str().expect("utf-8 path"),
+        "--json",
+        "--digest",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("one JSON object");
     let cams = j["cameras"].as_array().expect("cameras array");
     assert_eq!(cams.len(), 1);
     let c = &cams[0];
     assert_eq!(c["topic"], "/left/events");
-    assert_eq!((c["width"].as_u64(), c["height"].as_u64()), (Some(640), Some(480)));
+    assert_eq!(
+        (c["width"].as_u64(), c["height"].as_u64()),
+        (Some(640), Some(480))
+    );
     assert_eq!(c["events"].as_u64(), Some(343_474));
     assert_eq!(c["t_start_us"].as_i64(), Some(7_139_845));
     assert_eq!(c["t_end_us"].as_i64(), Some(9_218_023));
-    assert_eq!(c["sha256_canonical"], "8b2a8821cd94ba4cba2af413408ef72bde064a42c0a8c6737c7d784c61d7ccfd");
+    assert_eq!(
+        c["sha256_canonical"],
+        "8b2a8821cd94ba4cba2af413408ef72bde064a42c0a8c6737c7d784c61d7ccfd"
+    );
 }
 
 #[test]
@@ -43,38 +61,72 @@ fn replay_prints_windows_and_loses_nothing() {
     let p = bundled();
     let o = sdevo(&["replay", p.to_str().expect("utf-8 path"), "--json"]);
     assert!(o.status.success(), "{}", text(&o));
-    let lines: Vec<serde_json::Value> =
-        String::from_utf8_lossy(&o.stdout).lines().map(|l| serde_json::from_str(l).expect("JSON line")).collect();
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("JSON line"))
+        .collect();
     let (windows, summary) = lines.split_at(lines.len() - 1);
-    let total: u64 = windows.iter().map(|w| w["events_left"].as_u64().unwrap_or(0)).sum();
+    let total: u64 = windows
+        .iter()
+        .map(|w| w["events_left"].as_u64().unwrap_or(0))
+        .sum();
     assert_eq!(total, 343_474, "every event in exactly one window");
     for (k, w) in windows.iter().enumerate() {
         assert_eq!(w["window"].as_u64(), Some(k as u64));
-        assert_eq!(w["t_end_us"].as_i64().unwrap_or(0) - w["t_start_us"].as_i64().unwrap_or(0), 100_000);
+        assert_eq!(
+            w["t_end_us"].as_i64().unwrap_or(0) - w["t_start_us"].as_i64().unwrap_or(0),
+            100_000
+        );
     }
     assert_eq!(windows[0]["t_start_us"].as_i64(), Some(7_139_845));
-    assert_eq!(summary[0]["summary"]["windows"].as_u64(), Some(windows.len() as u64));
+    assert_eq!(
+        summary[0]["summary"]["windows"].as_u64(),
+        Some(windows.len() as u64)
+    );
 }
 
 #[test]
 fn record_copies_a_source_and_the_copy_replays_identically() {
     let p = bundled();
     let out = tmp("copy.mcap");
-    let o = sdevo(&["record", "--from", p.to_str().expect("path"), "-o", out.to_str().expect("path"), "--compression", "zstd", "--quiet"]);
+    let o = sdevo(&[
+        "record",
+        "--from",
+        p.to_str().expect("path"),
+        "-o",
+        out.to_str().expect("path"),
+        "--compression",
+        "zstd",
+        "--quiet",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     assert!(out.exists() && !tmp("copy.mcap.partial").exists());
     let a = sdevo(&["info", p.to_str().expect("path"), "--json", "--digest"]);
     let b = sdevo(&["info", out.to_str().expect("path"), "--json", "--digest"]);
-    let (a, b): (serde_json::Value, serde_json::Value) =
-        (serde_json::from_slice(&a.stdout).expect("json"), serde_json::from_slice(&b.stdout).expect("json"));
-    assert_eq!(a["cameras"][0]["sha256_canonical"], b["cameras"][0]["sha256_canonical"]);
+    let (a, b): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_slice(&a.stdout).expect("json"),
+        serde_json::from_slice(&b.stdout).expect("json"),
+    );
+    assert_eq!(
+        a["cameras"][0]["sha256_canonical"],
+        b["cameras"][0]["sha256_canonical"]
+    );
     assert_eq!(a["cameras"][0]["triggers"], b["cameras"][0]["triggers"]);
 }
 
 #[test]
 fn paced_replay_honours_duration() {
     let p = bundled();
-    let o = sdevo(&["replay", p.to_str().expect("path"), "--speed", "8", "--duration", "0.5", "--json", "--quiet"]);
+    let o = sdevo(&[
+        "replay",
+        p.to_str().expect("path"),
+        "--speed",
+        "8",
+        "--duration",
+        "0.5",
+        "--json",
+        "--quiet",
+    ]);
     assert!(o.status.success(), "{}", text(&o));
     let n = String::from_utf8_lossy(&o.stdout).lines().count() - 1;
     assert_eq!(n, 5, "0.5 s of sensor time is five 100 ms windows");
@@ -90,12 +142,20 @@ fn bad_input_names_the_file_and_never_panics() {
     let junk = tmp("junk.mcap");
     std::fs::write(&junk, b"this is not a recording at all").expect("write");
     let missing = tmp("missing.mcap");
-    for (path, want) in [(&empty, "empty"), (&junk, "not an MCAP file"), (&missing, "no such file")] {
+    for (path, want) in [
+        (&empty, "empty"),
+        (&junk, "not an MCAP file"),
+        (&missing, "no such file"),
+    ] {
         for cmd in ["info", "replay"] {
             let o = sdevo(&[cmd, path.to_str().expect("path")]);
             let t = text(&o);
             assert!(!o.status.success(), "{cmd} {want}: must fail");
-            assert!(t.contains(want) && t.contains(path.file_name().and_then(|n| n.to_str()).unwrap_or("?")), "{cmd}: {t}");
+            assert!(
+                t.contains(want)
+                    && t.contains(path.file_name().and_then(|n| n.to_str()).unwrap_or("?")),
+                "{cmd}: {t}"
+            );
             assert!(!t.contains("panicked"), "{cmd}: {t}");
         }
     }

@@ -43,7 +43,8 @@ pub enum CalibCommand {
 pub fn run(args: &CalibArgs, quiet: bool) -> Result<()> {
     match &args.command {
         CalibCommand::Show { file, json } => {
-            let rig = calib::load_arg(file).with_context(|| format!("loading calibration {file}"))?;
+            let rig =
+                calib::load_arg(file).with_context(|| format!("loading calibration {file}"))?;
             if *json {
                 println!("{}", serde_json::to_string_pretty(&rig_json(&rig))?);
             } else {
@@ -51,15 +52,16 @@ pub fn run(args: &CalibArgs, quiet: bool) -> Result<()> {
             }
             Ok(())
         }
-        CalibCommand::Check { recording, calib: file, output } => {
-            let Some(file) = file else {
-                bail!("calib check: pass --calib FILE (reading a recording's embedded calibration is not wired yet)");
-            };
-            let rig = calib::load_arg(file).with_context(|| format!("loading calibration {file}"))?;
-            let (left, right) = read_recording_events(recording, &rig)?;
+        CalibCommand::Check {
+            recording,
+            calib: file,
+            output,
+        } => {
+            let (rig, left, right) = read_recording_events(recording, file.as_deref())?;
             let maps = StereoMaps::new(&rig);
             let img = calib::render_check_image(&left, &right, &rig, &maps);
-            img.write_png(output).with_context(|| format!("writing {}", output.display()))?;
+            img.write_png(output)
+                .with_context(|| format!("writing {}", output.display()))?;
             if !quiet {
                 eprintln!(
                     "wrote {} ({}x{}; {} left and {} right events; lines every {} rows)",
@@ -76,13 +78,58 @@ pub fn run(args: &CalibArgs, quiet: bool) -> Result<()> {
     }
 }
 
-/// The first 100 ms of left and right events of a recording, checked against the rig's sizes.
-fn read_recording_events(recording: &std::path::Path, rig: &StereoRig) -> Result<(Vec<Event>, Vec<Event>)> {
-    // TODO(lead, #4): read `recording` with the `recording` crate once it exposes a reader
-    // (SourceInfo + batches), call `rig.check_resolution` for each camera with the recording's
-    // sizes, and prefer `calib::parse_embedded(info.calibration)` when --calib is absent.
-    let _ = rig;
-    bail!("calib check: reading {} needs the recording crate's reader, which is not wired yet", recording.display())
+/// The calibration (from `--calib`, else the recording's own) and the first 100 ms of left and
+/// right events of a recording, checked against the rig's sizes.
+fn read_recording_events(
+    recording: &std::path::Path,
+    file: Option<&str>,
+) -> Result<(StereoRig, Vec<Event>, Vec<Event>)> {
+    use events::{EventBatch, EventSource, StreamStatus};
+    let mut src = recording::ReplaySource::new(recording::ReplayConfig {
+        paths: vec![recording.to_path_buf()],
+        duration_us: Some(100_000),
+        ..recording::ReplayConfig::default()
+    });
+    let info = src
+        .open()
+        .with_context(|| format!("opening {}", recording.display()))?
+        .clone();
+    let rig = match (file, &info.calibration) {
+        (Some(f), _) => calib::load_arg(f).with_context(|| format!("loading calibration {f}"))?,
+        (None, Some(cal)) => calib::parse_embedded(cal)
+            .with_context(|| format!("the calibration inside {}", recording.display()))?,
+        (None, None) => bail!(
+            "{} holds no calibration; pass --calib FILE",
+            recording.display()
+        ),
+    };
+    if !info.is_stereo() {
+        bail!(
+            "{}: calib check needs a stereo recording (found {} event topic)",
+            recording.display(),
+            info.cameras.len()
+        );
+    }
+    for cam in &info.cameras {
+        rig.check_resolution(cam.id, cam.width as u32, cam.height as u32, &cam.origin)?;
+    }
+    let mut out = (Vec::new(), Vec::new());
+    for mut stream in src.start()? {
+        let mut batch = EventBatch::with_capacity(stream.camera(), 1 << 15);
+        loop {
+            let status = stream.next_batch(&mut batch)?;
+            let dst = if stream.camera() == CameraId::Left {
+                &mut out.0
+            } else {
+                &mut out.1
+            };
+            dst.extend_from_slice(&batch.events);
+            if status == StreamStatus::End {
+                break;
+            }
+        }
+    }
+    Ok((rig, out.0, out.1))
 }
 
 fn rig_json(rig: &StereoRig) -> serde_json::Value {
@@ -127,8 +174,16 @@ fn rig_text(rig: &StereoRig) -> String {
     let (w, h) = rig.rectified_size();
     let k = rig.rectified(CameraId::Left);
     let _ = writeln!(s, "calibration  {}", rig.name());
-    let _ = writeln!(s, "baseline     {:.6} m (right camera at +x of the left)", rig.baseline_m());
-    let _ = writeln!(s, "rectified    {w}x{h}  fx {:.4}  fy {:.4}  cx {:.4}  cy {:.4}", k.fx, k.fy, k.cx, k.cy);
+    let _ = writeln!(
+        s,
+        "baseline     {:.6} m (right camera at +x of the left)",
+        rig.baseline_m()
+    );
+    let _ = writeln!(
+        s,
+        "rectified    {w}x{h}  fx {:.4}  fy {:.4}  cx {:.4}  cy {:.4}",
+        k.fx, k.fy, k.cx, k.cy
+    );
     let cr = rig.rectified(CameraId::Right).cx;
     if cr != k.cx {
         let _ = writeln!(s, "             right cx {cr:.4} (not zero-disparity)");

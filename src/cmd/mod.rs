@@ -1,5 +1,6 @@
 //! The subcommands. Each module owns its clap arguments and a `run` function.
 
+pub mod calib;
 pub mod common;
 pub mod info;
 pub mod record;

@@ -377,7 +377,8 @@ fn bad_input_gives_clear_errors() {
         paths: vec![none.clone()],
         ..ReplayConfig::default()
     })
-    .open().expect_err("no topics");
+    .open()
+    .expect_err("no topics");
     assert!(e.to_string().contains("no event topics"), "{e}");
     // Asking for a topic that is not there names the topics that are.
     let path = tmp("two.mcap");
@@ -399,7 +400,8 @@ fn bad_input_gives_clear_errors() {
         left_topic: Some("/nope".into()),
         ..ReplayConfig::default()
     })
-    .open().expect_err("missing topic");
+    .open()
+    .expect_err("missing topic");
     assert!(e.to_string().contains("/left/events"), "{e}");
 }
 

@@ -107,6 +107,7 @@ fn rosbag2_mcap_with_ros2idl_schema_is_read() {
         paths: vec![p],
         ..ReplayConfig::default()
     })
-    .open().expect_err("no decoder");
+    .open()
+    .expect_err("no decoder");
     assert!(e.to_string().contains("libcaer_cmp"), "{e}");
 }
