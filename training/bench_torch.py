@@ -96,12 +96,42 @@ def graph(e):
     return torch.tensor(ii), torch.tensor(jj), torch.tensor(kk)
 
 
+def check():
+    """The vectorised versions timed here agree with devo_ref's plain ones."""
+    from devo_ref.model import correlation, group_ids
+    torch.manual_seed(1)
+    m = EVONet(dim=8, dim_fnet=16, dim_inet=32).eval()
+    E = 40
+    ii, jj, kk = graph(E)
+    jj = jj % 2
+    kk = kk % 20
+    fm = torch.randn(2, 16, 20, 24)
+    gmap = torch.randn(20, 16, 3, 3)
+    c = torch.rand(E, 2, 3, 3) * 30 - 3
+    ref = correlation(gmap, list(fm), kk.tolist(), jj.tolist(), c)
+    got = corr_vectorised(gmap, fm, F.avg_pool2d(fm, 4, 4), kk, jj, c)
+    assert torch.allclose(ref, got, atol=1e-4), float((ref - got).abs().max())
+    net, inp, corr = torch.randn(E, 32), torch.randn(E, 32), torch.randn(E, 882)
+    ix, jx = neighbors(kk, jj)
+    _, gk = torch.unique(kk, return_inverse=True)
+    _, gij = torch.unique(ii * 12345 + jj, return_inverse=True)
+    with torch.no_grad():
+        a = m.update(net, inp, corr, ii, jj, kk)
+        b = update_vectorised(m.update, net, inp, corr, ii, jj, kk, ix, jx, gk, int(gk.max()) + 1, gij, int(gij.max()) + 1)
+    for x, y in zip(a, b):
+        assert torch.allclose(x, y, atol=1e-5), float((x - y).abs().max())
+    print("vectorised corr and update agree with devo_ref")
+
+
 def main():
     ap = argparse.ArgumentParser()
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--json")
     ap.add_argument("--reps", type=int, default=5)
+    ap.add_argument("--check", action="store_true", help="only check the vectorised ops")
     a = ap.parse_args()
+    if a.check:
+        return check()
     torch.set_num_threads(a.threads)
     torch.manual_seed(0)
     m = EVONet().eval()

@@ -8,7 +8,7 @@ use super::gemm::{Threads, gemm_rm};
 /// Target size of one im2col tile in f32 values (512 KiB): small enough to stay in a core's L2
 /// together with the GEMM's packed panels, large enough that faer's per-call overhead is noise.
 /// Tuned on the 2-core AVX2 development machine (BENCHMARKS.md, "network").
-const TILE_FLOATS: usize = 1 << 17;
+const TILE_FLOATS: usize = 1 << 15;
 
 /// One `Conv2d` layer with bias: weight `[cout][cin·k·k]` (PyTorch `[out, in, kh, kw]` flattened).
 #[derive(Clone, Debug)]
@@ -25,6 +25,9 @@ pub struct Conv2d {
     pub pad: usize,
     pub(crate) weight: Vec<f32>,
     pub(crate) bias: Vec<f32>,
+    /// For the direct kernel: weights as `[cin·k·k][lanes]` (`lanes` = `cout` rounded up to
+    /// 1, 2, 4 or 8; extra lanes zero). Empty for convolutions that run as GEMMs.
+    packed: Vec<f32>,
 }
 
 /// What the pass after each GEMM tile does besides adding the bias.
@@ -54,7 +57,57 @@ impl ChannelStats {
     }
 }
 
+/// Output-channel lanes of the direct kernel for `cout` ≤ 8.
+fn direct_lanes(cout: usize) -> usize {
+    cout.next_power_of_two()
+}
+
 impl Conv2d {
+    /// A convolution from PyTorch-layout weights (`[cout][cin][k][k]`) and bias.
+    ///
+    /// # Panics
+    /// If the lengths do not match the sizes (callers validate shapes first).
+    pub(crate) fn new(
+        cout: usize,
+        cin: usize,
+        k: usize,
+        stride: usize,
+        pad: usize,
+        weight: Vec<f32>,
+        bias: Vec<f32>,
+    ) -> Conv2d {
+        assert!(weight.len() == cout * cin * k * k && bias.len() == cout);
+        let mut c = Conv2d {
+            cout,
+            cin,
+            k,
+            stride,
+            pad,
+            weight,
+            bias,
+            packed: Vec::new(),
+        };
+        if c.is_direct() {
+            let (kk, lanes) = (cin * k * k, direct_lanes(cout));
+            c.packed = vec![0.0; kk * lanes];
+            for o in 0..cout {
+                for t in 0..kk {
+                    c.packed[t * lanes + o] = c.weight[o * kk + t];
+                }
+            }
+        }
+        c
+    }
+
+    /// Multiplies weights and bias by `s` (used to fold the encoders' ÷4).
+    pub(crate) fn scale(&mut self, s: f32) {
+        self.weight
+            .iter_mut()
+            .chain(self.bias.iter_mut())
+            .chain(self.packed.iter_mut())
+            .for_each(|v| *v *= s);
+    }
+
     /// Output size for an `h × w` input: `floor((n + 2·pad − k)/stride) + 1` per axis
     /// (`None` when the input is smaller than the kernel).
     pub fn out_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
@@ -82,24 +135,26 @@ impl Conv2d {
         self.cout <= 8 && self.stride == 1 && self.pad == 0
     }
 
-    /// Direct convolution without bias, register-blocked: a strip of `XW` output pixels of all
+    /// Direct convolution without bias, register-blocked: a strip of output pixels of all
     /// (≤ 8) output channels stays in registers over the whole `cin·k·k` reduction.
     fn direct(&self, input: &[f32], h: usize, w: usize, out: &mut [f32], ho: usize, wo: usize) {
+        assert!(input.len() >= self.cin * h * w && out.len() >= self.cout * ho * wo);
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
         {
-            // SAFETY: AVX2 and FMA are present (checked just above).
+            // SAFETY: AVX2 and FMA are present (checked just above); the slice lengths were
+            // asserted above and the kernels index only inside them.
             unsafe {
-                match self.cout {
-                    1 => direct_avx2::<1, 32>(self, input, h, w, out, ho, wo),
-                    2 => direct_avx2::<2, 16>(self, input, h, w, out, ho, wo),
-                    3 | 4 => direct_avx2::<4, 16>(self, input, h, w, out, ho, wo),
-                    _ => direct_avx2::<8, 8>(self, input, h, w, out, ho, wo),
+                match direct_lanes(self.cout) {
+                    1 => direct::avx2::<1, 4>(self, input, h, w, out, ho, wo),
+                    2 => direct::avx2::<2, 3>(self, input, h, w, out, ho, wo),
+                    4 => direct::avx2::<4, 2>(self, input, h, w, out, ho, wo),
+                    _ => direct::avx2::<8, 1>(self, input, h, w, out, ho, wo),
                 }
             }
             return;
         }
-        direct_generic::<8, 8>(self, input, h, w, out, ho, wo);
+        direct::scalar(self, input, h, w, out, ho, wo, 0, ho, 0);
     }
 
     /// Scratch (im2col) floats needed for an input of width `w` (0 for a pointwise conv).
@@ -283,73 +338,108 @@ impl Conv2d {
     }
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn direct_avx2<const CO: usize, const XW: usize>(
-    conv: &Conv2d,
-    input: &[f32],
-    h: usize,
-    w: usize,
-    out: &mut [f32],
-    ho: usize,
-    wo: usize,
-) {
-    direct_generic::<CO, XW>(conv, input, h, w, out, ho, wo)
-}
+mod direct {
+    use super::{Conv2d, direct_lanes};
 
-/// The direct kernel; `CO` ≥ `conv.cout` output channels per pass (extra lanes are computed with
-/// the first channel's weights and discarded), `XW` pixels per register strip.
-#[inline(always)]
-fn direct_generic<const CO: usize, const XW: usize>(
-    conv: &Conv2d,
-    input: &[f32],
-    h: usize,
-    w: usize,
-    out: &mut [f32],
-    ho: usize,
-    wo: usize,
-) {
-    let (k, cin, cout) = (conv.k, conv.cin, conv.cout);
-    let kk = cin * k * k;
-    for o0 in (0..cout).step_by(CO) {
-        let nco = CO.min(cout - o0);
-        let wrow = |o: usize| &conv.weight[(o0 + o.min(nco - 1)) * kk..][..kk];
-        let wts: [&[f32]; CO] = std::array::from_fn(wrow);
+    /// Plain loops for pixels `x0..` of rows `y0..y1` (tails and non-x86 CPUs).
+    #[allow(clippy::too_many_arguments)]
+    pub(super) fn scalar(
+        conv: &Conv2d,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        ho: usize,
+        wo: usize,
+        y0: usize,
+        y1: usize,
+        x0: usize,
+    ) {
+        let (k, cin, lanes) = (conv.k, conv.cin, direct_lanes(conv.cout));
+        for o in 0..conv.cout {
+            for oy in y0..y1 {
+                for ox in x0..wo {
+                    let mut acc = 0.0f32;
+                    let mut t = 0;
+                    for c in 0..cin {
+                        for ky in 0..k {
+                            let row = &input[(c * h + oy + ky) * w + ox..][..k];
+                            for &x in row {
+                                acc = x.mul_add(conv.packed[t * lanes + o], acc);
+                                t += 1;
+                            }
+                        }
+                    }
+                    out[(o * ho + oy) * wo + ox] = acc;
+                }
+            }
+        }
+    }
+
+    /// AVX2 kernel: `CO` output-channel lanes × `V` vectors of 8 pixels held in registers.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn avx2<const CO: usize, const V: usize>(
+        conv: &Conv2d,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        ho: usize,
+        wo: usize,
+    ) {
+        use std::arch::x86_64::*;
+        let (k, cin) = (conv.k, conv.cin);
+        let xw = 8 * V;
+        // The last strip is shifted left to end at `wo` (recomputing a few pixels, identically)
+        // so only images narrower than one strip need the scalar loop.
+        let full = if wo >= xw { wo } else { 0 };
+        let wp = conv.packed.as_ptr();
         for oy in 0..ho {
             let mut x0 = 0;
-            while x0 < wo {
-                let n = XW.min(wo - x0);
-                let mut acc = [[0.0f32; XW]; CO];
+            while x0 < full {
+                x0 = x0.min(wo - xw);
+                let mut acc = [[_mm256_setzero_ps(); V]; CO];
                 let mut t = 0;
                 for c in 0..cin {
                     for ky in 0..k {
-                        let row = &input[(c * h + oy + ky) * w + x0..];
+                        // SAFETY: row (c, oy + ky) of the input, pixels x0 .. x0 + xw + k − 1
+                        // ≤ wo + k − 1 = w: inside the asserted input slice.
+                        let row = unsafe { input.as_ptr().add((c * h + oy + ky) * w + x0) };
                         for kx in 0..k {
-                            if n == XW {
-                                let src: &[f32; XW] =
-                                    row[kx..kx + XW].try_into().expect("XW floats");
-                                for (a, wr) in acc.iter_mut().zip(&wts) {
-                                    let wv = wr[t];
-                                    for l in 0..XW {
-                                        a[l] = src[l].mul_add(wv, a[l]);
-                                    }
-                                }
-                            } else {
-                                for (a, wr) in acc.iter_mut().zip(&wts) {
-                                    let wv = wr[t];
-                                    for l in 0..n {
-                                        a[l] = row[kx + l].mul_add(wv, a[l]);
-                                    }
+                            // No closures here: they would not inherit `target_feature` and the
+                            // intrinsics would become calls.
+                            let mut xs = [_mm256_setzero_ps(); V];
+                            for (v, x) in xs.iter_mut().enumerate() {
+                                // SAFETY: as above.
+                                *x = unsafe { _mm256_loadu_ps(row.add(kx + 8 * v)) };
+                            }
+                            for (o, a) in acc.iter_mut().enumerate() {
+                                // SAFETY: t < cin·k·k and o < CO = lanes: inside `packed`.
+                                let wv = unsafe { _mm256_broadcast_ss(&*wp.add(t * CO + o)) };
+                                for v in 0..V {
+                                    a[v] = _mm256_fmadd_ps(xs[v], wv, a[v]);
                                 }
                             }
                             t += 1;
                         }
                     }
                 }
-                for (o, a) in acc.iter().enumerate().take(nco) {
-                    out[((o0 + o) * ho + oy) * wo + x0..][..n].copy_from_slice(&a[..n]);
+                for (o, a) in acc.iter().enumerate().take(conv.cout) {
+                    for (v, av) in a.iter().enumerate() {
+                        // SAFETY: output row (o, oy), pixels x0 + 8v .. + 8 ≤ full ≤ wo.
+                        unsafe {
+                            _mm256_storeu_ps(
+                                out.as_mut_ptr().add((o * ho + oy) * wo + x0 + 8 * v),
+                                *av,
+                            )
+                        };
+                    }
                 }
-                x0 += n;
+                x0 += xw;
+            }
+            if full < wo {
+                scalar(conv, input, h, w, out, ho, wo, oy, oy + 1, full);
             }
         }
     }
@@ -418,15 +508,9 @@ pub(crate) mod tests {
             s = s.wrapping_mul(1664525).wrapping_add(1013904223);
             (s >> 8) as f32 / (1u32 << 24) as f32 - 0.5
         };
-        Conv2d {
-            cout,
-            cin,
-            k,
-            stride,
-            pad,
-            weight: (0..cout * cin * k * k).map(|_| r()).collect(),
-            bias: (0..cout).map(|_| r()).collect(),
-        }
+        let weight = (0..cout * cin * k * k).map(|_| r()).collect();
+        let bias = (0..cout).map(|_| r()).collect();
+        Conv2d::new(cout, cin, k, stride, pad, weight, bias)
     }
 
     #[test]
@@ -438,6 +522,9 @@ pub(crate) mod tests {
             (5, 4, 1, 2, 0, 9, 11),
             (5, 4, 1, 1, 0, 9, 11),
             (3, 2, 3, 1, 0, 9, 12),
+            (1, 6, 3, 1, 0, 7, 45),
+            (8, 5, 3, 1, 0, 10, 41),
+            (2, 3, 3, 1, 0, 5, 30),
         ] {
             let conv = random_conv(cout, cin, k, s, p, 7 + k as u32);
             let x: Vec<f32> = (0..cin * h * w)

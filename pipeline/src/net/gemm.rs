@@ -9,7 +9,8 @@ use faer::{Accum, MatMut, MatRef, Par};
 pub enum Threads {
     /// One thread (deterministic-test mode, and the mode for tiny GEMMs).
     Single,
-    /// All threads of rayon's global pool.
+    /// All threads of rayon's global pool. Not allocation-free: faer's parallel GEMM allocates
+    /// its rayon job bookkeeping on every call (tests/no_alloc.rs checks `Single` only).
     All,
 }
 

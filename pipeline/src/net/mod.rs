@@ -9,6 +9,7 @@
 mod conv;
 mod corr;
 mod encoder;
+mod fastmath;
 mod gemm;
 mod model;
 mod pth;

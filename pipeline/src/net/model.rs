@@ -125,15 +125,9 @@ impl<'a> Take<'a> {
         stride: usize,
         pad: usize,
     ) -> Result<Conv2d, WeightsError> {
-        Ok(Conv2d {
-            cout,
-            cin,
-            k,
-            stride,
-            pad,
-            weight: self.get(&format!("{prefix}.weight"), &[cout, cin, k, k])?,
-            bias: self.get(&format!("{prefix}.bias"), &[cout])?,
-        })
+        let weight = self.get(&format!("{prefix}.weight"), &[cout, cin, k, k])?;
+        let bias = self.get(&format!("{prefix}.bias"), &[cout])?;
+        Ok(Conv2d::new(cout, cin, k, stride, pad, weight, bias))
     }
 
     fn encoder(
@@ -171,11 +165,7 @@ impl<'a> Take<'a> {
         ];
         let mut conv2 = self.conv(&format!("{p}.conv2"), out, 2 * dim, 1, 1, 0)?;
         // fmap = fnet(V)/4 (network.md §2.2), folded into the last conv; exact in fp32.
-        conv2
-            .weight
-            .iter_mut()
-            .chain(conv2.bias.iter_mut())
-            .for_each(|v| *v *= 0.25);
+        conv2.scale(0.25);
         Ok(Encoder {
             norm,
             conv1,
@@ -477,20 +467,26 @@ mod timing {
                 }
             })
             .collect();
-        let mut s = FrameScratch::new(Threads::All);
         let mut o = Vec::new();
-        for (name, f) in [("fnet", 0), ("inet", 1), ("scorer", 2)] {
-            let mut run = || match f {
-                0 => net.run_fnet(&v, 480, 640, &mut s, &mut o).unwrap(),
-                1 => net.run_inet(&v, 480, 640, &mut s, &mut o).unwrap(),
-                _ => net.run_scorer(&v, 480, 640, &mut s, &mut o).unwrap(),
-            };
-            run();
-            let t = std::time::Instant::now();
-            for _ in 0..3 {
-                run();
+        for round in 0..3 {
+            for th in [Threads::Single, Threads::All] {
+                let mut s = FrameScratch::new(th);
+                for (name, f) in [("fnet", 0), ("inet", 1), ("scorer", 2)] {
+                    let mut run = || match f {
+                        0 => net.run_fnet(&v, 480, 640, &mut s, &mut o).unwrap(),
+                        1 => net.run_inet(&v, 480, 640, &mut s, &mut o).unwrap(),
+                        _ => net.run_scorer(&v, 480, 640, &mut s, &mut o).unwrap(),
+                    };
+                    run();
+                    let mut best = f64::MAX;
+                    for _ in 0..3 {
+                        let t = std::time::Instant::now();
+                        run();
+                        best = best.min(t.elapsed().as_secs_f64());
+                    }
+                    eprintln!("round {round} {th:?} {name}: {:.1} ms", best * 1e3);
+                }
             }
-            eprintln!("{name}: {:.1} ms", t.elapsed().as_secs_f64() / 3.0 * 1e3);
         }
     }
 }

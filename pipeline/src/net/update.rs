@@ -1,5 +1,6 @@
 //! The update operator (spec/network.md §7) as batched GEMMs over all edges of one call.
 
+use super::fastmath::exp_inplace;
 use super::gemm::{Threads, linear_gemm};
 use super::model::Take;
 use super::{NetError, WeightsError};
@@ -35,6 +36,17 @@ impl Linear {
         self.w.len() + self.b.len()
     }
 
+    /// One layer computing `[a(x), b(x)]` (two layers on the same input as one GEMM).
+    fn stack(a: &Linear, b: &Linear) -> Linear {
+        assert_eq!(a.d_in, b.d_in);
+        Linear {
+            d_in: a.d_in,
+            d_out: a.d_out + b.d_out,
+            w: [a.w.as_slice(), b.w.as_slice()].concat(),
+            b: [a.b.as_slice(), b.b.as_slice()].concat(),
+        }
+    }
+
     /// `y = x·Wᵀ + b` (optionally ReLU) over `rows` rows.
     fn apply(&self, x: &[f32], rows: usize, y: &mut [f32], relu: bool, th: Threads) {
         linear_gemm(y, x, &self.w, rows, self.d_in, self.d_out, th);
@@ -65,15 +77,15 @@ impl LayerNorm {
         })
     }
 
-    /// In place over rows of `x`; `relu` applies a ReLU after the affine.
+    /// In place over rows of `x`; `relu` applies a ReLU after the affine. Two-pass (mean, then
+    /// the variance of the centred row) in f32, which is what PyTorch's CPU kernel amounts to.
     fn apply(&self, x: &mut [f32], d: usize, relu: bool) {
         for row in x.chunks_exact_mut(d) {
-            let mean = row.iter().map(|&v| v as f64).sum::<f64>() / d as f64;
-            let var = row.iter().map(|&v| (v as f64 - mean).powi(2)).sum::<f64>() / d as f64;
-            let r = (1.0 / (var + LN_EPS as f64).sqrt()) as f32;
-            let m = mean as f32;
+            let mean = row.iter().sum::<f32>() / d as f32;
+            let var = row.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
+            let r = 1.0 / (var + LN_EPS).sqrt();
             for ((v, w), b) in row.iter_mut().zip(&self.w).zip(&self.b) {
-                let y = (*v - m) * r * w + b;
+                let y = (*v - mean) * r * w + b;
                 *v = if relu { y.max(0.0) } else { y };
             }
         }
@@ -82,15 +94,15 @@ impl LayerNorm {
 
 #[derive(Clone, Debug)]
 pub(crate) struct SoftAgg {
-    f: Linear,
-    g: Linear,
+    /// `[g(x), f(x)]`: logits then values, one GEMM.
+    gf: Linear,
     h: Linear,
 }
 
 #[derive(Clone, Debug)]
 pub(crate) struct GatedResidual {
-    gate: Linear,
-    res0: Linear,
+    /// `[gate.0(x), res.0(x)]`, one GEMM.
+    gate_res0: Linear,
     res2: Linear,
 }
 
@@ -174,8 +186,9 @@ impl UpdateScratch {
     fn reserve(&mut self, e: usize, dim: usize) {
         let n = e * dim;
         for t in self.t.iter_mut() {
-            if t.len() < n {
-                t.resize(n, 0.0);
+            // Room for the fused `[g | f]` and `[gate | res0]` outputs (2·dim per edge).
+            if t.len() < 2 * n {
+                t.resize(2 * n, 0.0);
             }
         }
         if self.chan.len() < 2 * dim {
@@ -242,16 +255,18 @@ impl UpdateWeights {
     ) -> Result<UpdateWeights, WeightsError> {
         let lin = |t: &mut Take<'_>, k: &str, o: usize, i: usize| Linear::take(t, k, o, i);
         let agg = |t: &mut Take<'_>, k: &str| -> Result<SoftAgg, WeightsError> {
+            let f = lin(t, &format!("{k}.f"), dim, dim)?;
+            let g = lin(t, &format!("{k}.g"), dim, dim)?;
             Ok(SoftAgg {
-                f: lin(t, &format!("{k}.f"), dim, dim)?,
-                g: lin(t, &format!("{k}.g"), dim, dim)?,
+                gf: Linear::stack(&g, &f),
                 h: lin(t, &format!("{k}.h"), dim, dim)?,
             })
         };
         let gr = |t: &mut Take<'_>, k: &str| -> Result<GatedResidual, WeightsError> {
+            let gate = lin(t, &format!("{k}.gate.0"), dim, dim)?;
+            let res0 = lin(t, &format!("{k}.res.0"), dim, dim)?;
             Ok(GatedResidual {
-                gate: lin(t, &format!("{k}.gate.0"), dim, dim)?,
-                res0: lin(t, &format!("{k}.res.0"), dim, dim)?,
+                gate_res0: Linear::stack(&gate, &res0),
                 res2: lin(t, &format!("{k}.res.2"), dim, dim)?,
             })
         };
@@ -295,8 +310,8 @@ impl UpdateWeights {
 
     pub(crate) fn param_count(&self) -> usize {
         let ln = |l: &LayerNorm| l.w.len() + l.b.len();
-        let ag = |a: &SoftAgg| a.f.params() + a.g.params() + a.h.params();
-        let gr = |g: &GatedResidual| g.gate.params() + g.res0.params() + g.res2.params();
+        let ag = |a: &SoftAgg| a.gf.params() + a.h.params();
+        let gr = |g: &GatedResidual| g.gate_res0.params() + g.res2.params();
         self.corr0.params()
             + self.corr2.params()
             + ln(&self.corr_ln)
@@ -380,12 +395,12 @@ impl UpdateWeights {
             ..
         } = s;
         let [t1, t2, t3] = t;
-        let (t1, t2, t3) = (&mut t1[..n], &mut t2[..n], &mut t3[..n]);
+        let (t1, t2, t3) = (&mut t1[..2 * n], &mut t2[..2 * n], &mut t3[..2 * n]);
 
         // 1. net += inp + CorrMLP(corr).
         self.corr0.apply(corr, e, t1, true, th);
         self.corr2.apply(t1, e, t2, false, th);
-        self.corr_ln.apply(t2, d, true);
+        self.corr_ln.apply(&mut t2[..n], d, true);
         self.corr5.apply(t2, e, t1, false, th);
         for ((v, a), b) in net.iter_mut().zip(inp).zip(t1.iter()) {
             *v += a + b;
@@ -428,8 +443,8 @@ impl UpdateWeights {
                 group_of[order[t] as usize] = g;
             }
             let ng = g as usize + 1;
-            agg.g.apply(net, e, t1, false, th); // logits
-            agg.f.apply(net, e, t2, false, th); // values
+            // Row e of t1: [logits (d) | values (d)].
+            agg.gf.apply(net, e, t1, false, th);
             let gs = &mut groups[..ng * d];
             let (mx, den) = chan.split_at_mut(d);
             // Per group and channel: softmax of the logits over the group's edges (max-shifted,
@@ -443,23 +458,22 @@ impl UpdateWeights {
                 let members = &order[start..t];
                 mx.fill(f32::NEG_INFINITY);
                 for &m in members {
-                    let row = &t1[m as usize * d..][..d];
+                    let row = &t1[m as usize * 2 * d..][..d];
                     mx.iter_mut().zip(row).for_each(|(a, &b)| *a = a.max(b));
                 }
                 den.fill(0.0);
                 for &m in members {
-                    let row = &mut t1[m as usize * d..][..d];
-                    for ((l, &x), z) in row.iter_mut().zip(mx.iter()).zip(den.iter_mut()) {
-                        *l = (*l - x).exp();
-                        *z += *l;
-                    }
+                    let row = &mut t1[m as usize * 2 * d..][..d];
+                    row.iter_mut().zip(mx.iter()).for_each(|(l, &x)| *l -= x);
+                    exp_inplace(row);
+                    den.iter_mut().zip(row.iter()).for_each(|(z, &l)| *z += l);
                 }
+                den.iter_mut().for_each(|z| *z = 1.0 / *z);
                 acc.fill(0.0);
                 for &m in members {
-                    let lrow = &t1[m as usize * d..][..d];
-                    let vrow = &t2[m as usize * d..][..d];
+                    let (lrow, vrow) = t1[m as usize * 2 * d..][..2 * d].split_at(d);
                     for (((a, &w), &v), &z) in acc.iter_mut().zip(lrow).zip(vrow).zip(den.iter()) {
-                        *a += w / z * v;
+                        *a += w * z * v;
                     }
                 }
             }
@@ -474,11 +488,25 @@ impl UpdateWeights {
         // 7. gru = LN, GatedResidual, LN, GatedResidual.
         for (ln, gr) in self.gru_ln.iter().zip(&self.gru) {
             ln.apply(net, d, false);
-            gr.gate.apply(net, e, t1, false, th);
-            gr.res0.apply(net, e, t2, true, th);
+            // Row e of t1: [gate logits (d) | res.0 pre-activation (d)].
+            gr.gate_res0.apply(net, e, t1, false, th);
+            for (row, r) in t1.chunks_exact_mut(2 * d).zip(t2.chunks_exact_mut(d)) {
+                let (g, h) = row.split_at_mut(d);
+                r.iter_mut()
+                    .zip(h.iter())
+                    .for_each(|(a, &b)| *a = b.max(0.0));
+                g.iter_mut().for_each(|v| *v = -*v);
+                exp_inplace(g);
+            }
             gr.res2.apply(t2, e, t3, false, th);
-            for ((v, g), r) in net.iter_mut().zip(t1.iter()).zip(t3.iter()) {
-                *v += r / (1.0 + (-g).exp());
+            for ((v, row), r) in net
+                .chunks_exact_mut(d)
+                .zip(t1.chunks_exact(2 * d))
+                .zip(t3.chunks_exact(d))
+            {
+                for ((x, &eg), &rv) in v.iter_mut().zip(&row[..d]).zip(r) {
+                    *x += rv / (1.0 + eg);
+                }
             }
         }
         // 8. Heads on ReLU(net); the hidden state itself stays pre-ReLU.
