@@ -150,7 +150,8 @@ def main():
     enc = {k: v.half() for k, v in full.state_dict().items() if k.startswith("patchify.")}
     full.load_state_dict({**full.state_dict(), **{k: v.float() for k, v in enc.items()}})
     save_file({k: v.contiguous() for k, v in enc.items()}, os.path.join(OUT, "full_encoders_fp16.safetensors"))
-    vf = normalize_std(voxel_grid(ev, 40, 56))
+    # 32×128: wide enough (quarter-res width 32) that every layer takes its fast path.
+    vf = normalize_std(voxel_grid(ev, 32, 128))
     with torch.no_grad():
         save_file({
             "voxels": f(vf),

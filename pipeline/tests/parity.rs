@@ -184,7 +184,7 @@ fn full_size_encoders_match_reference() {
     let t = io("full_encoders_io.safetensors");
     let mut s = FrameScratch::new(Threads::All);
     let mut out = FrameFeatures::default();
-    net.encode(&t["voxels"].data, 40, 56, true, &mut s, &mut out)
+    net.encode(&t["voxels"].data, 32, 128, true, &mut s, &mut out)
         .unwrap();
     check("full fnet/4", &out.fmap, &t["fmap"].data);
     check("full inet/4", &out.imap, &t["imap"].data);

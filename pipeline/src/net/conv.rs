@@ -28,6 +28,8 @@ pub struct Conv2d {
     /// For the direct kernel: weights as `[cin·k·k][lanes]` (`lanes` = `cout` rounded up to
     /// 1, 2, 4 or 8; extra lanes zero). Empty for convolutions that run as GEMMs.
     packed: Vec<f32>,
+    /// For the AVX-512 kernel ([`Conv2d::is_wide`]): weights as `[cout/8][cin·k·k][8]`.
+    packed8: Vec<f32>,
 }
 
 /// What the pass after each GEMM tile does besides adding the bias.
@@ -86,6 +88,7 @@ impl Conv2d {
             weight,
             bias,
             packed: Vec::new(),
+            packed8: Vec::new(),
         };
         if c.is_direct() {
             let (kk, lanes) = (cin * k * k, direct_lanes(cout));
@@ -93,6 +96,15 @@ impl Conv2d {
             for o in 0..cout {
                 for t in 0..kk {
                     c.packed[t * lanes + o] = c.weight[o * kk + t];
+                }
+            }
+        }
+        if c.is_wide() {
+            let kk = cin * k * k;
+            c.packed8 = vec![0.0; cout * kk];
+            for o in 0..cout {
+                for t in 0..kk {
+                    c.packed8[((o / 8) * kk + t) * 8 + o % 8] = c.weight[o * kk + t];
                 }
             }
         }
@@ -105,6 +117,7 @@ impl Conv2d {
             .iter_mut()
             .chain(self.bias.iter_mut())
             .chain(self.packed.iter_mut())
+            .chain(self.packed8.iter_mut())
             .for_each(|v| *v *= s);
     }
 
@@ -135,6 +148,18 @@ impl Conv2d {
         self.cout <= 8 && self.stride == 1 && self.pad == 0
     }
 
+    /// Stride-1 convolutions with a multiple of 8 (≥ 16) output channels on a CPU with AVX-512:
+    /// a direct (implicit-GEMM) kernel on a zero-padded copy of the input. Reading input rows
+    /// in place needs no im2col, and its 8-channel × 32-pixel register tile keeps both FMA
+    /// ports busy (faer's GEMM reaches ~70 GFLOP/s on the 32-channel shapes, this ~100+).
+    fn is_wide(&self) -> bool {
+        self.stride == 1
+            && self.k > 1
+            && self.cout >= 16
+            && self.cout.is_multiple_of(8)
+            && has_avx512()
+    }
+
     /// Direct convolution without bias, register-blocked: a strip of output pixels of all
     /// (≤ 8) output channels stays in registers over the whole `cin·k·k` reduction.
     fn direct(&self, input: &[f32], h: usize, w: usize, out: &mut [f32], ho: usize, wo: usize) {
@@ -157,10 +182,45 @@ impl Conv2d {
         direct::scalar(self, input, h, w, out, ho, wo, 0, ho, 0);
     }
 
+    /// The AVX-512 kernel over output rows, split between faer's threads by
+    /// `faer::utils::thread::join_raw` (rayon inside faer; the pipeline spawns nothing). Writes
+    /// `conv + bias` (and the ReLU when `relu`).
+    #[allow(clippy::too_many_arguments)]
+    fn wide(
+        &self,
+        padded: &[f32],
+        hp: usize,
+        wp: usize,
+        out: &mut [f32],
+        ho: usize,
+        wo: usize,
+        relu: bool,
+        threads: Threads,
+    ) {
+        assert!(padded.len() >= self.cin * hp * wp && out.len() >= self.cout * ho * wo && wo >= 32);
+        assert!(hp >= ho + self.k - 1 && wp >= wo + self.k - 1);
+        let out_ptr = SendPtr(out.as_mut_ptr());
+        let run = |y0: usize, y1: usize| {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `is_wide` checked AVX-512F at construction; the asserts above bound every
+            // index the kernel forms; row ranges of different calls are disjoint, so the writes
+            // through `out_ptr` never overlap.
+            unsafe {
+                wide::avx512(self, padded, hp, wp, out_ptr, ho, wo, y0, y1, relu)
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let _ = (y0, y1, relu, &out_ptr);
+        };
+        par_rows(0, ho, threads.par(), &run);
+    }
+
     /// Scratch (im2col) floats needed for an input of width `w` (0 for a pointwise conv).
     pub(crate) fn scratch_len(&self, h: usize, w: usize) -> usize {
         if self.is_pointwise() || self.is_direct() {
             return 0;
+        }
+        if self.is_wide() {
+            return self.cin * (h + 2 * self.pad) * (w + 2 * self.pad);
         }
         let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
         let kk = self.cin * self.k * self.k;
@@ -198,6 +258,43 @@ impl Conv2d {
         if self.is_direct() {
             self.direct(input, h, w, out, ho, wo);
             self.epilogue(out, plane, 0, plane, epi, stats);
+            return;
+        }
+        if self.is_wide() && wo >= 32 {
+            let (hp, wp) = (h + 2 * self.pad, w + 2 * self.pad);
+            let padded = &mut scratch[..self.cin * hp * wp];
+            if self.pad == 0 {
+                padded.copy_from_slice(&input[..self.cin * h * w]);
+            } else {
+                pad_planes(input, self.cin, h, w, self.pad, padded);
+            }
+            self.wide(
+                padded,
+                hp,
+                wp,
+                out,
+                ho,
+                wo,
+                epi == Epilogue::BiasRelu,
+                threads,
+            );
+            if epi == Epilogue::BiasStats {
+                for o in 0..self.cout {
+                    let seg = &out[o * plane..(o + 1) * plane];
+                    let (mut sm, mut sq) = (0.0f64, 0.0f64);
+                    for chunk in seg.chunks(64) {
+                        let (mut cs, mut cq) = (0.0f32, 0.0f32);
+                        for &v in chunk {
+                            cs += v;
+                            cq += v * v;
+                        }
+                        sm += cs as f64;
+                        sq += cq as f64;
+                    }
+                    stats.sum[o] += sm;
+                    stats.sumsq[o] += sq;
+                }
+            }
             return;
         }
         if self.is_pointwise() {
@@ -445,6 +542,140 @@ mod direct {
     }
 }
 
+fn has_avx512() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
+/// A raw output pointer shared by the row-parallel kernel calls (each writes disjoint rows).
+#[derive(Copy, Clone)]
+struct SendPtr(*mut f32);
+// SAFETY: only used to write disjoint row ranges of one output buffer from `par_rows`.
+unsafe impl Send for SendPtr {}
+// SAFETY: as above.
+unsafe impl Sync for SendPtr {}
+
+/// Splits `y0..y1` in halves while faer's parallelism has more than one thread.
+fn par_rows(y0: usize, y1: usize, par: faer::Par, f: &(dyn Fn(usize, usize) + Sync)) {
+    if faer::utils::thread::parallelism_degree(par) <= 1 || y1 - y0 < 2 {
+        f(y0, y1);
+        return;
+    }
+    let mid = (y0 + y1) / 2;
+    faer::utils::thread::join_raw(
+        |p| par_rows(y0, mid, p, f),
+        |p| par_rows(mid, y1, p, f),
+        par,
+    );
+}
+
+/// Copies `[c][h][w]` into `[c][h+2p][w+2p]` with a zero border.
+fn pad_planes(input: &[f32], c: usize, h: usize, w: usize, p: usize, out: &mut [f32]) {
+    let (hp, wp) = (h + 2 * p, w + 2 * p);
+    for ch in 0..c {
+        let dst = &mut out[ch * hp * wp..(ch + 1) * hp * wp];
+        dst[..p * wp].fill(0.0);
+        dst[(p + h) * wp..].fill(0.0);
+        for y in 0..h {
+            let row = &mut dst[(y + p) * wp..(y + p + 1) * wp];
+            row[..p].fill(0.0);
+            row[p + w..].fill(0.0);
+            row[p..p + w].copy_from_slice(&input[(ch * h + y) * w..(ch * h + y + 1) * w]);
+        }
+    }
+}
+
+mod wide {
+    use super::{Conv2d, SendPtr};
+
+    /// 8 output channels × 32 pixels (two zmm per channel) accumulate over `cin·k·k` taps read
+    /// straight from the padded input rows. Strips of 32 pixels; the last strip is shifted left
+    /// to end at `wo` (recomputing a few pixels identically).
+    ///
+    /// # Safety
+    /// AVX-512F must be available; `padded` holds `cin·hp·wp` floats with `hp ≥ ho + k − 1`,
+    /// `wp ≥ wo + k − 1`; `out` points to `cout·ho·wo` floats; `wo ≥ 32`; `y1 ≤ ho`.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn avx512(
+        conv: &Conv2d,
+        padded: &[f32],
+        hp: usize,
+        wp: usize,
+        out: SendPtr,
+        ho: usize,
+        wo: usize,
+        y0: usize,
+        y1: usize,
+        relu: bool,
+    ) {
+        use std::arch::x86_64::*;
+        let (k, cin) = (conv.k, conv.cin);
+        let kk = cin * k * k;
+        let inp = padded.as_ptr();
+        let zero = _mm512_setzero_ps();
+        // Rows outermost: the `cin·k` input rows of one output row (≤ ~130 KB) stay in L2
+        // while all channel passes read them.
+        for oy in y0..y1 {
+            for pass in 0..conv.cout / 8 {
+                let wts = conv.packed8[pass * kk * 8..(pass + 1) * kk * 8].as_ptr();
+                let bias = &conv.bias[pass * 8..pass * 8 + 8];
+                let mut x0 = 0;
+                while x0 < wo {
+                    x0 = x0.min(wo - 32);
+                    let mut acc = [[zero; 2]; 8];
+                    let mut t = 0;
+                    for c in 0..cin {
+                        for ky in 0..k {
+                            // SAFETY: row c·hp + oy + ky < cin·hp; columns x0 .. x0 + 32 + k − 1
+                            // ≤ wo + k − 1 ≤ wp (caller's contract).
+                            let row = unsafe { inp.add((c * hp + oy + ky) * wp + x0) };
+                            for kx in 0..k {
+                                // SAFETY: as above.
+                                let (a, b) = unsafe {
+                                    (
+                                        _mm512_loadu_ps(row.add(kx)),
+                                        _mm512_loadu_ps(row.add(kx + 16)),
+                                    )
+                                };
+                                for (o, ac) in acc.iter_mut().enumerate() {
+                                    // SAFETY: t < kk, o < 8: inside this pass's packed weights.
+                                    let wv = _mm512_set1_ps(unsafe { *wts.add(t * 8 + o) });
+                                    ac[0] = _mm512_fmadd_ps(a, wv, ac[0]);
+                                    ac[1] = _mm512_fmadd_ps(b, wv, ac[1]);
+                                }
+                                t += 1;
+                            }
+                        }
+                    }
+                    for (o, ac) in acc.iter().enumerate() {
+                        let bv = _mm512_set1_ps(bias[o]);
+                        let (mut a, mut b) = (_mm512_add_ps(ac[0], bv), _mm512_add_ps(ac[1], bv));
+                        if relu {
+                            a = _mm512_max_ps(a, zero);
+                            b = _mm512_max_ps(b, zero);
+                        }
+                        // SAFETY: channel pass·8 + o < cout, row oy < ho, pixels x0 .. x0 + 32 ≤ wo.
+                        unsafe {
+                            let dst = out.0.add(((pass * 8 + o) * ho + oy) * wo + x0);
+                            _mm512_storeu_ps(dst, a);
+                            _mm512_storeu_ps(dst.add(16), b);
+                        }
+                    }
+                    x0 += 32;
+                }
+            }
+        }
+    }
+}
+
 /// PyTorch `InstanceNorm2d` (no affine, eps 1e-5, biased variance) from gathered stats, then an
 /// optional ReLU, in place over `[c][plane]`.
 pub(crate) fn instance_norm_apply(x: &mut [f32], plane: usize, stats: &ChannelStats, relu: bool) {
@@ -525,6 +756,9 @@ pub(crate) mod tests {
             (1, 6, 3, 1, 0, 7, 45),
             (8, 5, 3, 1, 0, 10, 41),
             (2, 3, 3, 1, 0, 5, 30),
+            (16, 8, 3, 1, 0, 12, 45),
+            (32, 16, 3, 1, 1, 9, 40),
+            (24, 5, 3, 1, 1, 6, 33),
         ] {
             let conv = random_conv(cout, cin, k, s, p, 7 + k as u32);
             let x: Vec<f32> = (0..cin * h * w)

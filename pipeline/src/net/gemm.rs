@@ -97,3 +97,53 @@ mod tests {
         }
     }
 }
+
+#[cfg(test)]
+mod timing {
+    use super::*;
+
+    #[test]
+    #[ignore = "manual timing"]
+    fn time_conv_shaped_gemms() {
+        for &(m, k, n_total, band) in &[
+            (32, 288, 76_800, 320),
+            (32, 288, 76_800, 1280),
+            (32, 288, 76_800, 5120),
+            (32, 288, 76_800, 76_800),
+            (64, 576, 19_200, 160),
+            (64, 576, 19_200, 640),
+            (64, 576, 19_200, 19_200),
+        ] {
+            let a = vec![0.01f32; m * k];
+            let b = vec![0.02f32; k * n_total];
+            let mut d = vec![0.0f32; m * n_total];
+            let mut best = f64::MAX;
+            for _ in 0..5 {
+                let t = std::time::Instant::now();
+                let mut p0 = 0;
+                while p0 < n_total {
+                    let n = band.min(n_total - p0);
+                    // Each band's B is its own [k][n] block, as im2col writes it.
+                    gemm_rm(
+                        &mut d[p0..],
+                        n_total,
+                        &a,
+                        &b[p0 * k..],
+                        n,
+                        m,
+                        k,
+                        n,
+                        Threads::Single,
+                    );
+                    p0 += n;
+                }
+                best = best.min(t.elapsed().as_secs_f64());
+            }
+            let gf = 2.0 * (m * k * n_total) as f64 / best / 1e9;
+            eprintln!(
+                "m{m} k{k} n{n_total} band {band}: {:.2} ms {gf:.1} GFLOP/s",
+                best * 1e3
+            );
+        }
+    }
+}
