@@ -267,27 +267,50 @@ impl FrameGeometry {
 
     /// Irradiance (linear) seen along normalised ray `r`, and the surface id (or [`SKY`]).
     #[inline]
-    fn shade_ray(&self, scene: &Scene, cand: &[u32], r: [f64; 2], pix_scale: f32) -> (f32, u32) {
+    /// `hint`: a quad to test first (the one the previous pixel hit). Any real intersection is
+    /// a valid upper bound on the depth, so it only lets the z-sorted loop stop earlier; the
+    /// nearest hit, and so the result, is the same with or without it.
+    fn shade_ray(
+        &self,
+        scene: &Scene,
+        cand: &[u32],
+        r: [f64; 2],
+        pix_scale: f32,
+        hint: u32,
+    ) -> (f32, u32, u32) {
         let rv = Vector3::new(r[0], r[1], 1.0);
         let mut best = f64::MAX;
         let mut hit: Option<(usize, f64, f64, f64)> = None;
-        for &qi in cand {
-            let q = &self.quads[qi as usize];
-            if q.z_min >= best {
-                break;
-            }
+        let test = |qi: usize, best: f64| -> Option<(f64, f64, f64)> {
+            let q = &self.quads[qi];
             let denom = q.n.dot(&rv);
             if denom.abs() < 1e-12 {
-                continue;
+                return None;
             }
             let s = q.n_dot_o / denom;
             if s <= NEAR_Z || s >= best {
-                continue;
+                return None;
             }
             let rel = rv * s - q.o;
             let a = rel.dot(&q.u);
+            if a < 0.0 || a > q.size[0] {
+                return None;
+            }
             let b = rel.dot(&q.v);
-            if a >= 0.0 && a <= q.size[0] && b >= 0.0 && b <= q.size[1] {
+            (b >= 0.0 && b <= q.size[1]).then_some((s, a, b))
+        };
+        if (hint as usize) < self.quads.len()
+            && let Some((s, a, b)) = test(hint as usize, best)
+        {
+            best = s;
+            hit = Some((hint as usize, s, a, b));
+        }
+        for &qi in cand {
+            if self.quads[qi as usize].z_min >= best {
+                break;
+            }
+            // Ties (the hinted quad again) keep the earlier hit: `s >= best` rejects them.
+            if let Some((s, a, b)) = test(qi as usize, best) {
                 best = s;
                 hit = Some((qi as usize, s, a, b));
             }
@@ -307,7 +330,7 @@ impl FrameGeometry {
                     b * q.inv_texel + q.offset[1],
                     lod,
                 );
-                (q.shade * value, q.id)
+                (q.shade * value, q.id, qi as u32)
             }
             None => {
                 let d = self.world_from_cam_rot * rv;
@@ -315,6 +338,7 @@ impl FrameGeometry {
                 (
                     self.irradiance * (self.sky[0] + (self.sky[1] - self.sky[0]) * elev),
                     SKY,
+                    u32::MAX,
                 )
             }
         }
@@ -322,13 +346,21 @@ impl FrameGeometry {
 
     /// Linear irradiance and surface id at pixel `(x, y)` (centre ray).
     #[inline]
-    pub(crate) fn pixel(&self, scene: &Scene, rays: &CameraRays, x: usize, y: usize) -> (f32, u32) {
+    pub(crate) fn pixel(
+        &self,
+        scene: &Scene,
+        rays: &CameraRays,
+        x: usize,
+        y: usize,
+        hint: u32,
+    ) -> (f32, u32, u32) {
         let i = y * rays.width + x;
         self.shade_ray(
             scene,
             self.candidates(rays, x, y),
             rays.rays[i],
             rays.pix_scale[i],
+            hint,
         )
     }
 
@@ -345,7 +377,9 @@ impl FrameGeometry {
         let ps = rays.pix_scale[y * rays.width + x];
         let mut sum = centre;
         for (dx, dy) in SUBSAMPLES {
-            sum += self.shade_ray(scene, cand, rays.ray_at(x, y, dx, dy), ps).0;
+            sum += self
+                .shade_ray(scene, cand, rays.ray_at(x, y, dx, dy), ps, u32::MAX)
+                .0;
         }
         sum * 0.2
     }
@@ -407,8 +441,10 @@ pub(crate) fn render_rows(
     scratch_e.clear();
     scratch_id.clear();
     for y in ya..yb {
+        let mut hint = u32::MAX;
         for x in 0..w {
-            let (e, id) = geom.pixel(scene, rays, x, y);
+            let (e, id, hit) = geom.pixel(scene, rays, x, y, hint);
+            hint = hit;
             scratch_e.push(e);
             scratch_id.push(id);
         }
