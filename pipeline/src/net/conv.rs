@@ -195,21 +195,28 @@ impl Conv2d {
         ho: usize,
         wo: usize,
         relu: bool,
+        rowstats: Option<&mut [f32]>,
         threads: Threads,
     ) {
         assert!(padded.len() >= self.cin * hp * wp && out.len() >= self.cout * ho * wo && wo >= 32);
         assert!(hp >= ho + self.k - 1 && wp >= wo + self.k - 1);
         let out_ptr = SendPtr(out.as_mut_ptr());
+        let stats_ptr = rowstats.map(|r| {
+            assert!(r.len() >= 2 * self.cout * ho);
+            SendPtr(r.as_mut_ptr())
+        });
         let run = |y0: usize, y1: usize| {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `is_wide` checked AVX-512F at construction; the asserts above bound every
             // index the kernel forms; row ranges of different calls are disjoint, so the writes
             // through `out_ptr` never overlap.
             unsafe {
-                wide::avx512(self, padded, hp, wp, out_ptr, ho, wo, y0, y1, relu)
+                wide::avx512(
+                    self, padded, hp, wp, out_ptr, stats_ptr, ho, wo, y0, y1, relu,
+                )
             };
             #[cfg(not(target_arch = "x86_64"))]
-            let _ = (y0, y1, relu, &out_ptr);
+            let _ = (y0, y1, relu, &out_ptr, &stats_ptr);
         };
         par_rows(0, ho, threads.par(), &run);
     }
@@ -220,7 +227,8 @@ impl Conv2d {
             return 0;
         }
         if self.is_wide() {
-            return self.cin * (h + 2 * self.pad) * (w + 2 * self.pad);
+            let ho = self.out_size(h, w).map_or(0, |s| s.0);
+            return self.cin * (h + 2 * self.pad) * (w + 2 * self.pad) + 2 * self.cout * ho;
         }
         let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
         let kk = self.cin * self.k * self.k;
@@ -248,9 +256,40 @@ impl Conv2d {
         stats: &mut ChannelStats,
         threads: Threads,
     ) {
+        self.forward_pre(input, h, w, None, out, scratch, epi, stats, threads)
+    }
+
+    /// Whether [`Conv2d::forward_pre`] can take an un-normalised input for an `h × w` input.
+    pub(crate) fn fuses_input_norm(&self, h: usize, w: usize) -> bool {
+        self.is_wide() && self.out_size(h, w).is_some_and(|(_, wo)| wo >= 32)
+    }
+
+    /// [`Conv2d::forward`], where `pre = Some(stats)` means the input is a raw convolution output
+    /// whose instance norm (from `stats`) and ReLU are applied while it is copied into the
+    /// padded buffer, saving a pass over it.
+    ///
+    /// # Panics
+    /// If `pre` is given but [`Conv2d::fuses_input_norm`] is false for this size.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward_pre(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        pre: Option<&ChannelStats>,
+        out: &mut [f32],
+        scratch: &mut [f32],
+        epi: Epilogue,
+        stats: &mut ChannelStats,
+        threads: Threads,
+    ) {
         let (ho, wo) = self.out_size(h, w).expect("caller checked the input size");
         let plane = ho * wo;
         assert!(input.len() >= self.cin * h * w && out.len() >= self.cout * plane);
+        assert!(
+            pre.is_none() || self.fuses_input_norm(h, w),
+            "input norm fusion on a non-wide conv"
+        );
         if epi == Epilogue::BiasStats {
             stats.reset(self.cout);
         }
@@ -260,39 +299,33 @@ impl Conv2d {
             self.epilogue(out, plane, 0, plane, epi, stats);
             return;
         }
-        if self.is_wide() && wo >= 32 {
+        if self.fuses_input_norm(h, w) {
             let (hp, wp) = (h + 2 * self.pad, w + 2 * self.pad);
-            let padded = &mut scratch[..self.cin * hp * wp];
-            if self.pad == 0 {
-                padded.copy_from_slice(&input[..self.cin * h * w]);
+            let (padded, rowstats) = scratch.split_at_mut(self.cin * hp * wp);
+            let src: &[f32] = if self.pad == 0 && pre.is_none() {
+                &input[..self.cin * h * w]
             } else {
-                pad_planes(input, self.cin, h, w, self.pad, padded);
-            }
+                pad_planes(input, self.cin, h, w, self.pad, pre, padded);
+                padded
+            };
+            let want_stats = epi == Epilogue::BiasStats;
+            let rowstats = &mut rowstats[..2 * self.cout * ho];
             self.wide(
-                padded,
+                src,
                 hp,
                 wp,
                 out,
                 ho,
                 wo,
                 epi == Epilogue::BiasRelu,
+                want_stats.then_some(&mut *rowstats),
                 threads,
             );
-            if epi == Epilogue::BiasStats {
+            if want_stats {
+                let (sums, sqs) = rowstats.split_at(self.cout * ho);
                 for o in 0..self.cout {
-                    let seg = &out[o * plane..(o + 1) * plane];
-                    let (mut sm, mut sq) = (0.0f64, 0.0f64);
-                    for chunk in seg.chunks(64) {
-                        let (mut cs, mut cq) = (0.0f32, 0.0f32);
-                        for &v in chunk {
-                            cs += v;
-                            cq += v * v;
-                        }
-                        sm += cs as f64;
-                        sq += cq as f64;
-                    }
-                    stats.sum[o] += sm;
-                    stats.sumsq[o] += sq;
+                    stats.sum[o] = sums[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
+                    stats.sumsq[o] = sqs[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
                 }
             }
             return;
@@ -575,18 +608,43 @@ fn par_rows(y0: usize, y1: usize, par: faer::Par, f: &(dyn Fn(usize, usize) + Sy
     );
 }
 
-/// Copies `[c][h][w]` into `[c][h+2p][w+2p]` with a zero border.
-fn pad_planes(input: &[f32], c: usize, h: usize, w: usize, p: usize, out: &mut [f32]) {
+/// Copies `[c][h][w]` into `[c][h+2p][w+2p]` with a zero border; with `pre`, each value is
+/// instance-normalised (stats of its channel) and passed through a ReLU on the way.
+fn pad_planes(
+    input: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    p: usize,
+    pre: Option<&ChannelStats>,
+    out: &mut [f32],
+) {
     let (hp, wp) = (h + 2 * p, w + 2 * p);
+    let plane = (h * w) as f64;
     for ch in 0..c {
         let dst = &mut out[ch * hp * wp..(ch + 1) * hp * wp];
         dst[..p * wp].fill(0.0);
         dst[(p + h) * wp..].fill(0.0);
+        let (mean, rstd) = match pre {
+            Some(st) => {
+                let mean = st.sum[ch] / plane;
+                let var = (st.sumsq[ch] / plane - mean * mean).max(0.0);
+                (mean as f32, (1.0 / (var + 1e-5).sqrt()) as f32)
+            }
+            None => (0.0, 1.0),
+        };
         for y in 0..h {
             let row = &mut dst[(y + p) * wp..(y + p + 1) * wp];
             row[..p].fill(0.0);
             row[p + w..].fill(0.0);
-            row[p..p + w].copy_from_slice(&input[(ch * h + y) * w..(ch * h + y + 1) * w]);
+            let src = &input[(ch * h + y) * w..(ch * h + y + 1) * w];
+            if pre.is_some() {
+                for (d, &v) in row[p..p + w].iter_mut().zip(src) {
+                    *d = ((v - mean) * rstd).max(0.0);
+                }
+            } else {
+                row[p..p + w].copy_from_slice(src);
+            }
         }
     }
 }
@@ -610,6 +668,7 @@ mod wide {
         hp: usize,
         wp: usize,
         out: SendPtr,
+        rowstats: Option<SendPtr>,
         ho: usize,
         wo: usize,
         y0: usize,
@@ -627,9 +686,14 @@ mod wide {
             for pass in 0..conv.cout / 8 {
                 let wts = conv.packed8[pass * kk * 8..(pass + 1) * kk * 8].as_ptr();
                 let bias = &conv.bias[pass * 8..pass * 8 + 8];
+                let (mut rsum, mut rsq) = ([0.0f32; 8], [0.0f32; 8]);
                 let mut x0 = 0;
                 while x0 < wo {
-                    x0 = x0.min(wo - 32);
+                    // A shifted last strip repeats `dup` pixels; the stats must not count them.
+                    let dup = x0 - x0.min(wo - 32);
+                    x0 -= dup;
+                    let keep_a: __mmask16 = if dup >= 16 { 0 } else { !0u16 << dup };
+                    let keep_b: __mmask16 = if dup <= 16 { !0 } else { !0u16 << (dup - 16) };
                     let mut acc = [[zero; 2]; 8];
                     let mut t = 0;
                     for c in 0..cin {
@@ -662,6 +726,18 @@ mod wide {
                             a = _mm512_max_ps(a, zero);
                             b = _mm512_max_ps(b, zero);
                         }
+                        if rowstats.is_some() {
+                            let (ma, mb) = (
+                                _mm512_maskz_mov_ps(keep_a, a),
+                                _mm512_maskz_mov_ps(keep_b, b),
+                            );
+                            rsum[o] += _mm512_reduce_add_ps(_mm512_add_ps(ma, mb));
+                            rsq[o] += _mm512_reduce_add_ps(_mm512_fmadd_ps(
+                                ma,
+                                ma,
+                                _mm512_mul_ps(mb, mb),
+                            ));
+                        }
                         // SAFETY: channel pass·8 + o < cout, row oy < ho, pixels x0 .. x0 + 32 ≤ wo.
                         unsafe {
                             let dst = out.0.add(((pass * 8 + o) * ho + oy) * wo + x0);
@@ -670,6 +746,17 @@ mod wide {
                         }
                     }
                     x0 += 32;
+                }
+                if let Some(st) = rowstats {
+                    for o in 0..8 {
+                        let ch = pass * 8 + o;
+                        // SAFETY: `rowstats` holds [2][cout][ho]; (ch, oy) is written by this
+                        // call only (row ranges are disjoint).
+                        unsafe {
+                            *st.0.add(ch * ho + oy) = rsum[o];
+                            *st.0.add((conv.cout + ch) * ho + oy) = rsq[o];
+                        }
+                    }
                 }
             }
         }
@@ -724,6 +811,60 @@ pub(crate) mod tests {
             }
         }
         y
+    }
+
+    #[test]
+    fn fused_input_norm_equals_norm_then_conv() {
+        let (h, w) = (11, 70);
+        let first = random_conv(16, 3, 3, 1, 1, 5);
+        let second = random_conv(16, 16, 3, 1, 1, 6);
+        assert!(second.fuses_input_norm(h, w) || !has_avx512());
+        let x: Vec<f32> = (0..3 * h * w)
+            .map(|i| ((i * 13) % 29) as f32 / 7.0 - 2.0)
+            .collect();
+        let mut y = vec![0.0; 16 * h * w];
+        let mut scratch = vec![0.0; first.scratch_len(h, w).max(second.scratch_len(h, w)).max(1)];
+        let (mut s1, mut s2) = (ChannelStats::default(), ChannelStats::default());
+        first.forward(
+            &x,
+            h,
+            w,
+            &mut y,
+            &mut scratch,
+            Epilogue::BiasStats,
+            &mut s1,
+            Threads::All,
+        );
+        let mut z_ref = vec![0.0; 16 * h * w];
+        let mut yn = y.clone();
+        instance_norm_apply(&mut yn, h * w, &s1, true);
+        second.forward(
+            &yn,
+            h,
+            w,
+            &mut z_ref,
+            &mut scratch,
+            Epilogue::Bias,
+            &mut s2,
+            Threads::All,
+        );
+        if second.fuses_input_norm(h, w) {
+            let mut z = vec![0.0; 16 * h * w];
+            second.forward_pre(
+                &y,
+                h,
+                w,
+                Some(&s1),
+                &mut z,
+                &mut scratch,
+                Epilogue::Bias,
+                &mut s2,
+                Threads::All,
+            );
+            for (a, b) in z.iter().zip(&z_ref) {
+                assert!((a - b).abs() < 1e-4 * b.abs().max(1.0), "{a} vs {b}");
+            }
+        }
     }
 
     pub(crate) fn random_conv(
@@ -782,65 +923,19 @@ pub(crate) mod tests {
             for (a, b) in y.iter().zip(&r) {
                 assert!((a - b).abs() < 1e-4, "{a} vs {b} for k{k} s{s} p{p}");
             }
-            let s0: f64 = r[..ho * wo].iter().map(|&v| v as f64).sum();
-            assert!((st.sum[0] - s0).abs() < 1e-3);
-        }
-    }
-}
-
-#[cfg(test)]
-mod timing {
-    use super::tests::random_conv;
-    use super::*;
-
-    #[test]
-    #[ignore = "manual timing"]
-    fn time_layers() {
-        for &(cout, cin, k, s, p, h, w) in &[
-            (8, 5, 3, 1, 0, 480, 640),
-            (16, 8, 3, 1, 0, 478, 638),
-            (32, 16, 3, 1, 0, 476, 636),
-            (1, 32, 3, 1, 0, 474, 634),
-            (32, 5, 7, 2, 3, 480, 640),
-            (32, 32, 3, 1, 1, 240, 320),
-            (64, 64, 3, 1, 1, 120, 160),
-        ] {
-            let conv = random_conv(cout, cin, k, s, p, 1);
-            let x = vec![0.5f32; cin * h * w];
-            let (ho, wo) = conv.out_size(h, w).unwrap();
-            let mut y = vec![0.0; cout * ho * wo];
-            let mut scratch = vec![0.0; conv.scratch_len(h, w)];
-            let mut st = ChannelStats::default();
-            conv.forward(
-                &x,
-                h,
-                w,
-                &mut y,
-                &mut scratch,
-                Epilogue::Bias,
-                &mut st,
-                Threads::All,
-            );
-            let mut dt = f64::MAX;
-            for _ in 0..5 {
-                let t = std::time::Instant::now();
-                conv.forward(
-                    &x,
-                    h,
-                    w,
-                    &mut y,
-                    &mut scratch,
-                    Epilogue::Bias,
-                    &mut st,
-                    Threads::Single,
+            for o in 0..cout {
+                let seg = &r[o * ho * wo..(o + 1) * ho * wo];
+                let s0: f64 = seg.iter().map(|&v| v as f64).sum();
+                let q0: f64 = seg.iter().map(|&v| v as f64 * v as f64).sum();
+                assert!(
+                    (st.sum[o] - s0).abs() < 1e-3,
+                    "sum of channel {o}, k{k} s{s} p{p}"
                 );
-                dt = dt.min(t.elapsed().as_secs_f64());
+                assert!(
+                    (st.sumsq[o] - q0).abs() < 1e-3 * q0.max(1.0),
+                    "sumsq of channel {o}"
+                );
             }
-            let gf = 2.0 * conv.macs(h, w) as f64 / dt / 1e9;
-            eprintln!(
-                "{cout}x{cin}x{k}s{s} {h}x{w}: {:.2} ms, {gf:.1} GFLOP/s",
-                dt * 1e3
-            );
         }
     }
 }

@@ -42,6 +42,7 @@ pub struct EncoderScratch {
     col: Vec<f32>,
     stats: ChannelStats,
     stats2: ChannelStats,
+    stats3: ChannelStats,
 }
 
 impl Encoder {
@@ -133,6 +134,7 @@ impl Encoder {
             col,
             stats,
             stats2,
+            stats3,
             ..
         } = s;
         let inst = self.norm == Norm::Instance;
@@ -140,6 +142,25 @@ impl Encoder {
             (Epilogue::BiasStats, Epilogue::BiasStats)
         } else {
             (Epilogue::BiasRelu, Epilogue::Bias)
+        };
+        // The second conv of a block reads ReLU(N1(conv1)): with instance norm, N1 is applied
+        // while the conv copies its input into the padded buffer when it can, else in place.
+        let second = |conv: &Conv2d,
+                      y: &mut [f32],
+                      hh: usize,
+                      ww: usize,
+                      st1: &ChannelStats,
+                      out: &mut [f32],
+                      col: &mut [f32],
+                      st2: &mut ChannelStats| {
+            if inst && conv.fuses_input_norm(hh, ww) {
+                conv.forward_pre(y, hh, ww, Some(st1), out, col, epi_plain, st2, threads);
+            } else {
+                if inst {
+                    instance_norm_apply(y, hh * ww, st1, true);
+                }
+                conv.forward(y, hh, ww, out, col, epi_plain, st2, threads);
+            }
         };
         let [a, b, c] = half;
         // conv1 → norm1 → ReLU into a.
@@ -152,13 +173,15 @@ impl Encoder {
         for blk in &self.layer1 {
             blk.conv1
                 .forward(a, h2, w2, b, col, epi_relu, stats, threads);
-            if inst {
-                instance_norm_apply(b, h2 * w2, stats, true);
-            }
-            blk.conv2
-                .forward(b, h2, w2, c, col, epi_plain, stats, threads);
+            second(&blk.conv2, b, h2, w2, stats, c, col, stats2);
             let n = blk.conv2.cout * h2 * w2;
-            residual_finish(&mut c[..n], &a[..n], h2 * w2, inst.then_some(&*stats), None);
+            residual_finish(
+                &mut c[..n],
+                &a[..n],
+                h2 * w2,
+                inst.then_some(&*stats2),
+                None,
+            );
             std::mem::swap(a, c);
         }
         // layer2.0: stride-2 block with a 1×1 stride-2 shortcut.
@@ -167,34 +190,26 @@ impl Encoder {
         let plane = h4 * w4;
         blk.conv1
             .forward(a, h2, w2, p, col, epi_relu, stats, threads);
-        if inst {
-            instance_norm_apply(p, plane, stats, true);
-        }
-        blk.conv2
-            .forward(p, h4, w4, q, col, epi_plain, stats, threads);
+        second(&blk.conv2, p, h4, w4, stats, q, col, stats2);
         let down = blk
             .down
             .as_ref()
             .expect("layer2.0 always has a downsample (checked at load)");
-        down.forward(a, h2, w2, r, col, epi_plain, stats2, threads);
+        down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
         let n = blk.conv2.cout * plane;
         residual_finish(
             &mut q[..n],
             &r[..n],
             plane,
-            inst.then_some(&*stats),
             inst.then_some(&*stats2),
+            inst.then_some(&*stats3),
         );
         // layer2.1: q → p.
         let blk = &self.layer2[1];
         blk.conv1
             .forward(q, h4, w4, r, col, epi_relu, stats, threads);
-        if inst {
-            instance_norm_apply(r, plane, stats, true);
-        }
-        blk.conv2
-            .forward(r, h4, w4, p, col, epi_plain, stats, threads);
-        residual_finish(&mut p[..n], &q[..n], plane, inst.then_some(&*stats), None);
+        second(&blk.conv2, r, h4, w4, stats, p, col, stats2);
+        residual_finish(&mut p[..n], &q[..n], plane, inst.then_some(&*stats2), None);
         // conv2 (pre-scaled by 1/4), no norm, no activation.
         self.conv2
             .forward(p, h4, w4, out, col, Epilogue::Bias, stats, threads);
