@@ -25,7 +25,8 @@ pub struct ReplayArgs {
     /// Window (tick) length in milliseconds of sensor time.
     #[arg(long, default_value_t = 100)]
     pub window_ms: u32,
-    /// Declare a camera stalled when the other runs this far ahead (ms of sensor time).
+    /// Live sources: declare a camera stalled when the other runs this far ahead (ms of sensor
+    /// time). Replay always waits for both cameras.
     #[arg(long, default_value_t = 1000)]
     pub stall_timeout_ms: u32,
     /// Right-to-left time mapping: auto, shared, triggers, first-events or offset:US.

@@ -82,10 +82,19 @@ struct Acc {
 pub fn inspect(
     path: &Path,
     digest: bool,
-    mut progress: impl FnMut(u64),
+    progress: impl FnMut(u64),
 ) -> Result<RecordingSummary, ReadError> {
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
-    let mut scanner = Scanner::open(path)?;
+    inspect_scanner(Scanner::open(path)?, bytes, digest, progress)
+}
+
+/// [`inspect`] over an open scanner of a stream of `bytes` bytes (0 if unknown).
+pub fn inspect_scanner(
+    mut scanner: Scanner,
+    bytes: u64,
+    digest: bool,
+    mut progress: impl FnMut(u64),
+) -> Result<RecordingSummary, ReadError> {
     let mut out = RecordingSummary {
         bytes,
         ..RecordingSummary::default()

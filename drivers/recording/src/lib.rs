@@ -10,7 +10,7 @@ pub mod replay;
 pub mod ros2;
 pub mod write;
 
-pub use inspect::{RecordingSummary, TopicSummary, inspect};
+pub use inspect::{RecordingSummary, TopicSummary, inspect, inspect_scanner};
 pub use read::{ReadError, Scanner};
 pub use replay::{ReplayConfig, ReplaySource};
 pub use write::{ChunkCompression, RecordError, RecordSummary, Recorder, RecorderConfig};

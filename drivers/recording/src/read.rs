@@ -121,19 +121,37 @@ impl Scanner {
             path: path.to_path_buf(),
             source,
         };
-        let mut file = File::open(path).map_err(io)?;
+        let file = File::open(path).map_err(io)?;
+        Scanner::from_reader(path, Box::new(file))
+    }
+
+    /// Reads from any byte stream; `name` is used in messages. The format is detected from the
+    /// first bytes.
+    pub fn from_reader(
+        name: &Path,
+        mut reader: Box<dyn Read + Send>,
+    ) -> Result<Scanner, ReadError> {
+        let path = name;
+        let io = |source| ReadError::Io {
+            path: path.to_path_buf(),
+            source,
+        };
         let mut magic = [0u8; 13];
-        let n = read_full(&mut file, &mut magic).map_err(io)?;
-        drop(file);
+        let n = read_full(&mut reader, &mut magic).map_err(io)?;
         if n == 0 {
             return Err(ReadError::Empty {
                 path: path.to_path_buf(),
             });
         }
         if magic[..n].starts_with(b"\x89MCAP0\r\n") {
-            McapScanner::open(path).map(Scanner::Mcap)
+            // The magic goes back in front: the MCAP reader checks it.
+            let head = std::io::Cursor::new(magic[..n].to_vec());
+            Ok(Scanner::Mcap(McapScanner::new(
+                path,
+                Box::new(head.chain(reader)),
+            )))
         } else if magic[..n].starts_with(b"#ROSBAG V2.0\n") {
-            BagScanner::open(path).map(Scanner::Bag)
+            Ok(Scanner::Bag(BagScanner::new(path, reader)))
         } else if n < 8
             && (b"\x89MCAP0\r\n".starts_with(&magic[..n])
                 || b"#ROSBAG V2.0\n".starts_with(&magic[..n]))
@@ -192,7 +210,7 @@ fn read_full(r: &mut impl Read, buf: &mut [u8]) -> std::io::Result<usize> {
 /// Streams an MCAP file.
 pub struct McapScanner {
     path: PathBuf,
-    file: File,
+    file: Box<dyn Read + Send>,
     reader: LinearReader,
     schemas: HashMap<u16, (String, String, String)>,
     topics: HashMap<u16, TopicInfo>,
@@ -203,15 +221,11 @@ pub struct McapScanner {
 }
 
 impl McapScanner {
-    fn open(path: &Path) -> Result<McapScanner, ReadError> {
-        let file = File::open(path).map_err(|source| ReadError::Io {
-            path: path.to_path_buf(),
-            source,
-        })?;
+    fn new(path: &Path, file: Box<dyn Read + Send>) -> McapScanner {
         let options = LinearReaderOptions::default()
             .with_validate_chunk_crcs(true)
             .with_record_length_limit(1 << 28);
-        Ok(McapScanner {
+        McapScanner {
             path: path.to_path_buf(),
             file,
             reader: LinearReader::new_with_options(options),
@@ -221,7 +235,7 @@ impl McapScanner {
             metadata_name: String::new(),
             offset: 0,
             done: false,
-        })
+        }
     }
 
     fn next_with<R>(&mut self, f: impl FnOnce(Item<'_>) -> R) -> Result<Option<R>, ReadError> {
@@ -257,7 +271,8 @@ impl McapScanner {
             };
             match event {
                 LinearReadEvent::ReadRequest(n) => {
-                    let buf = self.reader.insert(n.max(1 << 16));
+                    // The size is a hint: reading at most 4 MiB at a time bounds memory on corrupt lengths.
+                    let buf = self.reader.insert(n.clamp(1 << 16, 1 << 22));
                     let k = read_full(&mut self.file, buf).map_err(|source| ReadError::Io {
                         path: path.clone(),
                         source,
@@ -266,29 +281,40 @@ impl McapScanner {
                     self.offset += k as u64;
                 }
                 LinearReadEvent::Record { data, opcode } => {
-                    let corrupt = |e: mcap::McapError| ReadError::Corrupt {
+                    // Our own bounds-checked parsing of the four record kinds we use: every
+                    // length is checked against the record before anything is allocated.
+                    let corrupt = |what: &str| ReadError::Corrupt {
                         path: path.clone(),
                         offset: self.offset,
-                        reason: e.to_string(),
+                        reason: format!("malformed {what} record"),
                     };
-                    match mcap::parse_record(opcode, data).map_err(corrupt)? {
-                        mcap::records::Record::Schema { header, data } => {
-                            let text = String::from_utf8_lossy(&data).into_owned();
+                    let mut r = RecordReader(data);
+                    match opcode {
+                        OP_SCHEMA => {
+                            let parsed =
+                                (|| Some((r.u16()?, r.string()?, r.string()?, r.bytes()?)))();
+                            let (id, name, encoding, body) =
+                                parsed.ok_or_else(|| corrupt("schema"))?;
+                            let text = String::from_utf8_lossy(body).into_owned();
                             self.schemas
-                                .insert(header.id, (header.name, header.encoding, text));
+                                .insert(id, (name.to_string(), encoding.to_string(), text));
                         }
-                        mcap::records::Record::Channel(ch) => {
+                        OP_CHANNEL => {
+                            let parsed =
+                                (|| Some((r.u16()?, r.u16()?, r.string()?, r.string()?)))();
+                            let (id, schema_id, topic, encoding) =
+                                parsed.ok_or_else(|| corrupt("channel"))?;
                             let (type_name, enc, text) =
-                                self.schemas.get(&ch.schema_id).cloned().unwrap_or_default();
-                            let serialization = match ch.message_encoding.as_str() {
+                                self.schemas.get(&schema_id).cloned().unwrap_or_default();
+                            let serialization = match encoding {
                                 "cdr" => Serialization::Cdr,
                                 "ros1" => Serialization::Ros1,
                                 _ => Serialization::Other,
                             };
                             self.topics.insert(
-                                ch.id,
+                                id,
                                 TopicInfo {
-                                    topic: ch.topic,
+                                    topic: topic.to_string(),
                                     type_name,
                                     schema_encoding: enc,
                                     schema: text,
@@ -296,15 +322,15 @@ impl McapScanner {
                                 },
                             );
                         }
-                        mcap::records::Record::Message { header, data } => {
-                            let Some(topic) = self.topics.get(&header.channel_id) else {
+                        OP_MESSAGE => {
+                            let parsed = (|| Some((r.u16()?, r.u32()?, r.u64()?, r.u64()?)))();
+                            let (channel_id, _seq, log_time, _publish) =
+                                parsed.ok_or_else(|| corrupt("message"))?;
+                            let Some(topic) = self.topics.get(&channel_id) else {
                                 return Err(ReadError::Corrupt {
                                     path: path.clone(),
                                     offset: self.offset,
-                                    reason: format!(
-                                        "message on undeclared channel {}",
-                                        header.channel_id
-                                    ),
+                                    reason: format!("message on undeclared channel {channel_id}"),
                                 });
                             };
                             let f = f
@@ -312,13 +338,15 @@ impl McapScanner {
                                 .expect("f is called once, then the function returns");
                             return Ok(Some(f(Item::Message {
                                 topic,
-                                log_time_ns: header.log_time,
-                                data: &data,
+                                log_time_ns: log_time,
+                                data: r.0,
                             })));
                         }
-                        mcap::records::Record::Metadata(m) => {
-                            self.metadata = m.metadata;
-                            self.metadata_name = m.name;
+                        OP_METADATA => {
+                            let name = r.string().ok_or_else(|| corrupt("metadata"))?;
+                            let map = r.string_map().ok_or_else(|| corrupt("metadata"))?;
+                            self.metadata = map;
+                            self.metadata_name = name.to_string();
                             let f = f
                                 .take()
                                 .expect("f is called once, then the function returns");
@@ -335,11 +363,56 @@ impl McapScanner {
     }
 }
 
+const OP_SCHEMA: u8 = 0x03;
+const OP_CHANNEL: u8 = 0x04;
+const OP_MESSAGE: u8 = 0x05;
+const OP_METADATA: u8 = 0x0C;
+
+/// Little-endian fields of an MCAP record body, every length checked.
+struct RecordReader<'a>(&'a [u8]);
+
+impl<'a> RecordReader<'a> {
+    fn take(&mut self, n: usize) -> Option<&'a [u8]> {
+        if n > self.0.len() {
+            return None;
+        }
+        let (head, rest) = self.0.split_at(n);
+        self.0 = rest;
+        Some(head)
+    }
+    fn u16(&mut self) -> Option<u16> {
+        Some(u16::from_le_bytes(self.take(2)?.try_into().ok()?))
+    }
+    fn u32(&mut self) -> Option<u32> {
+        Some(u32::from_le_bytes(self.take(4)?.try_into().ok()?))
+    }
+    fn u64(&mut self) -> Option<u64> {
+        Some(u64::from_le_bytes(self.take(8)?.try_into().ok()?))
+    }
+    fn bytes(&mut self) -> Option<&'a [u8]> {
+        let n = self.u32()? as usize;
+        self.take(n)
+    }
+    fn string(&mut self) -> Option<&'a str> {
+        std::str::from_utf8(self.bytes()?).ok()
+    }
+    fn string_map(&mut self) -> Option<BTreeMap<String, String>> {
+        let mut inner = RecordReader(self.bytes()?);
+        let mut map = BTreeMap::new();
+        while !inner.0.is_empty() {
+            let k = inner.string()?;
+            let v = inner.string()?;
+            map.insert(k.to_string(), v.to_string());
+        }
+        Some(map)
+    }
+}
+
 /// Streams a ROS 1 bag (format 2.0). Chunks must be uncompressed (`none`); bz2/lz4 chunks are
 /// reported as unsupported.
 pub struct BagScanner {
     path: PathBuf,
-    file: BufReader<File>,
+    file: BufReader<Box<dyn Read + Send>>,
     chunk: Vec<u8>,
     chunk_pos: usize,
     topics: HashMap<u32, TopicInfo>,
@@ -372,15 +445,10 @@ const OP_CHUNK: u8 = 0x05;
 const OP_CONNECTION: u8 = 0x07;
 
 impl BagScanner {
-    fn open(path: &Path) -> Result<BagScanner, ReadError> {
-        let io = |source| ReadError::Io {
-            path: path.to_path_buf(),
-            source,
-        };
-        let mut file = BufReader::with_capacity(1 << 20, File::open(path).map_err(io)?);
-        let mut magic = [0u8; 13];
-        read_full(&mut file, &mut magic).map_err(io)?;
-        Ok(BagScanner {
+    /// `file` is positioned after the 13-byte magic.
+    fn new(path: &Path, file: Box<dyn Read + Send>) -> BagScanner {
+        let file = BufReader::with_capacity(1 << 20, file);
+        BagScanner {
             path: path.to_path_buf(),
             file,
             chunk: Vec::new(),
@@ -390,7 +458,7 @@ impl BagScanner {
             header: Vec::new(),
             data: Vec::new(),
             done: false,
-        })
+        }
     }
 
     fn corrupt(&self, reason: impl Into<String>) -> ReadError {
@@ -436,8 +504,12 @@ impl BagScanner {
         if dl > 1 << 30 {
             return Err(self.corrupt(format!("record data of {dl} bytes")));
         }
-        self.data.resize(dl, 0);
-        let got = read_full(&mut self.file, &mut self.data).map_err(io)?;
+        // Grow with the data actually read, so a corrupt length cannot make us allocate a GiB.
+        self.data.clear();
+        let got = (&mut self.file)
+            .take(dl as u64)
+            .read_to_end(&mut self.data)
+            .map_err(io)?;
         if got < dl {
             return Err(truncated(self, 8 + hl as u64 + got as u64));
         }

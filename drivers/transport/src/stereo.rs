@@ -88,6 +88,7 @@ pub struct BatchReceiver {
     parker: Parker,
     stop: Arc<AtomicBool>,
     pumps: Vec<JoinHandle<()>>,
+    lossless: bool,
 }
 
 impl BatchReceiver {
@@ -142,6 +143,7 @@ impl BatchReceiver {
             parker,
             stop,
             pumps,
+            lossless: policy == OverflowPolicy::Block,
         })
     }
 
@@ -151,12 +153,26 @@ impl BatchReceiver {
     pub fn poll(
         &mut self,
         wait: Duration,
+        f: impl FnMut(Delivery<'_>),
+    ) -> Result<bool, TransportError> {
+        self.poll_cameras(wait, [true, true], f)
+    }
+
+    /// [`BatchReceiver::poll`] taking only from the cameras with `take[index]` set; the others'
+    /// batches stay in their rings (which, for replay, holds their producers back).
+    pub fn poll_cameras(
+        &mut self,
+        wait: Duration,
+        take: [bool; 2],
         mut f: impl FnMut(Delivery<'_>),
     ) -> Result<bool, TransportError> {
         // Batches taken per ring per call: enough to amortise, few enough to interleave.
         const BURST: usize = 8;
         let mut got = false;
         for (id, ring, ended) in &mut self.rings {
+            if !take[id.index()] {
+                continue;
+            }
             for _ in 0..BURST {
                 match ring.try_pop() {
                     Some(Msg::Batch(b)) => {
@@ -247,6 +263,7 @@ impl Drop for BatchReceiver {
 pub struct StereoReceiver {
     batches: BatchReceiver,
     sync: StereoSync,
+    idle_polls: u32,
 }
 
 impl StereoReceiver {
@@ -261,8 +278,17 @@ impl StereoReceiver {
     ) -> Result<StereoReceiver, TransportError> {
         let batches = BatchReceiver::start(streams, kind, rings, pacer)?;
         sync_config.stereo = batches.is_stereo();
+        if kind == SourceKind::Replay {
+            // A replayed camera that lags only ran later on the CPU: it is waited for, never
+            // declared stalled (replay is lossless; stalls are a live-source condition).
+            sync_config.stall_timeout_us = i64::MAX / 4;
+        }
         let sync = StereoSync::new(sync_config, batches.health_handles());
-        Ok(StereoReceiver { batches, sync })
+        Ok(StereoReceiver {
+            batches,
+            sync,
+            idle_polls: 0,
+        })
     }
 
     /// Blocks until the next window is ready and fills `out`. `Ok(false)` when all streams
@@ -275,11 +301,30 @@ impl StereoReceiver {
             if self.sync.is_finished() && self.batches.all_ended() {
                 return Ok(false);
             }
+            // Replay is lossless: a camera whose thread runs ahead is held back in its ring
+            // (back-pressure reaches its reader) instead of piling up here, so the other one is
+            // never declared stalled just because it was scheduled later.
+            let mut take = [true, true];
+            // A source whose cameras share one producer could deadlock on a held-back ring;
+            // after 0.5 s without any progress the hold is released (stall rules then apply).
+            if self.batches.lossless && self.sync.config().stereo && self.idle_polls < 25 {
+                let max_lead = 2 * self.sync.config().window_us;
+                let wm = [
+                    self.sync.watermark(CameraId::Left),
+                    self.sync.watermark(CameraId::Right),
+                ];
+                for c in 0..2 {
+                    take[c] = wm[c].saturating_sub(wm[1 - c]) <= max_lead;
+                }
+            }
             let sync = &mut self.sync;
-            self.batches.poll(Duration::from_millis(20), |d| match d {
-                Delivery::Batch(b) => sync.push(b),
-                Delivery::End(id) => sync.end(id),
-            })?;
+            let got = self
+                .batches
+                .poll_cameras(Duration::from_millis(20), take, |d| match d {
+                    Delivery::Batch(b) => sync.push(b),
+                    Delivery::End(id) => sync.end(id),
+                })?;
+            self.idle_polls = if got { 0 } else { self.idle_polls + 1 };
         }
     }
 

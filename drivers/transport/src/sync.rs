@@ -77,7 +77,8 @@ pub struct SyncConfig {
     /// Window length (tick) in µs; 100 ms by default.
     pub window_us: i64,
     /// How far (µs of sensor time) one camera may run ahead of a window's end before the other
-    /// is declared stalled for it.
+    /// is declared stalled for it. Live sources only: [`crate::StereoReceiver`] waits for a
+    /// replayed camera however far behind it is.
     pub stall_timeout_us: i64,
     /// How right-camera time maps onto left-camera time.
     pub mapping: TimeMapping,
@@ -313,6 +314,17 @@ impl StereoSync {
         if let Some(h) = &cam.health {
             h.add_late_events(late);
             h.add_out_of_order(disorder);
+        }
+    }
+
+    /// How far camera `id`'s data is complete, on the left clock (`i64::MAX` once ended,
+    /// `i64::MIN` before any data). Right times use the offset once it is known.
+    pub fn watermark(&self, id: CameraId) -> i64 {
+        let cam = &self.cams[id.index()];
+        if cam.ended || !cam.present {
+            i64::MAX
+        } else {
+            cam.watermark.saturating_add(self.offset_of(id.index()))
         }
     }
 
