@@ -1,5 +1,6 @@
 //! `sdevo net …`: inspect a weights file and run the encoders on a given voxel tensor.
 
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -56,6 +57,8 @@ pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
             let i = net.info();
             let d = i.dims;
             let dtypes: Vec<&str> = i.dtypes.iter().map(|t| t.name()).collect();
+            // writeln! rather than println!: a closed pipe (`| head`) is an error, not a panic.
+            let mut out = std::io::stdout().lock();
             if *json {
                 let v = serde_json::json!({
                     "file": weights.display().to_string(),
@@ -71,24 +74,26 @@ pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
                         "update": i.params[3], "total": i.total_params(),
                     },
                 });
-                println!("{}", serde_json::to_string_pretty(&v)?);
+                writeln!(out, "{}", serde_json::to_string_pretty(&v)?)?;
             } else {
-                println!("file      {}", weights.display());
-                println!("format    {}", i.format.name());
-                println!("dtype     {}", dtypes.join(", "));
-                println!("tensors   {}", i.tensors);
-                println!(
+                writeln!(out, "file      {}", weights.display())?;
+                writeln!(out, "format    {}", i.format.name())?;
+                writeln!(out, "dtype     {}", dtypes.join(", "))?;
+                writeln!(out, "tensors   {}", i.tensors)?;
+                writeln!(
+                    out,
                     "dims      bins {}  dim {}  dim_fnet {}  dim_inet {}  corr {}",
                     d.bins, d.dim, d.dim_fnet, d.dim_inet, d.corr_dim
-                );
-                println!(
+                )?;
+                writeln!(
+                    out,
                     "params    {} total (fnet {}, inet {}, scorer {}, update {})",
                     i.total_params(),
                     i.params[0],
                     i.params[1],
                     i.params[2],
                     i.params[3]
-                );
+                )?;
             }
             Ok(())
         }
