@@ -27,6 +27,10 @@ enum Command {
     Record(cmd::record::RecordArgs),
     /// Inspect a stereo calibration; check rectification on a recording.
     Calib(cmd::calib::CalibArgs),
+    /// Simulate a stereo event camera with ground truth and write it as a recording.
+    Simulate(cmd::simulate::SimulateArgs),
+    /// Inspect network weights; run the encoders and scorer on a voxel tensor.
+    Net(cmd::net::NetArgs),
 }
 
 fn main() -> ExitCode {
@@ -36,6 +40,8 @@ fn main() -> ExitCode {
         Command::Replay(a) => cmd::replay::run(a, cli.quiet),
         Command::Record(a) => cmd::record::run(a, cli.quiet),
         Command::Calib(a) => cmd::calib::run(a, cli.quiet),
+        Command::Simulate(a) => cmd::simulate::run(a, cli.quiet),
+        Command::Net(a) => cmd::net::run(a, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -3,5 +3,7 @@
 pub mod calib;
 pub mod common;
 pub mod info;
+pub mod net;
 pub mod record;
 pub mod replay;
+pub mod simulate;
