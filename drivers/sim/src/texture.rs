@@ -460,4 +460,107 @@ mod tests {
         assert!(min > 0.0 && min < 0.1, "min {min}");
         assert!(max > 0.6 && max <= 1.0, "max {max}");
     }
+
+    /// In-place radix-2 FFT of `re`/`im` (length a power of two).
+    fn fft(re: &mut [f64], im: &mut [f64]) {
+        let n = re.len();
+        let mut j = 0;
+        for i in 1..n {
+            let mut bit = n >> 1;
+            while j & bit != 0 {
+                j ^= bit;
+                bit >>= 1;
+            }
+            j |= bit;
+            if i < j {
+                re.swap(i, j);
+                im.swap(i, j);
+            }
+        }
+        let mut len = 2;
+        while len <= n {
+            let ang = -2.0 * std::f64::consts::PI / len as f64;
+            for start in (0..n).step_by(len) {
+                for k in 0..len / 2 {
+                    let (wr, wi) = ((ang * k as f64).cos(), (ang * k as f64).sin());
+                    let (a, b) = (start + k, start + k + len / 2);
+                    let (xr, xi) = (re[b] * wr - im[b] * wi, re[b] * wi + im[b] * wr);
+                    re[b] = re[a] - xr;
+                    im[b] = im[a] - xi;
+                    re[a] += xr;
+                    im[a] += xi;
+                }
+            }
+            len <<= 1;
+        }
+    }
+
+    #[test]
+    fn dead_leaves_have_natural_image_statistics() {
+        // Natural images: power spectrum ∝ 1/f^α with α ≈ 2 (Field 1987; van der Schaaf and
+        // van Hateren 1996 measured 1.88 ± 0.43), and heavy-tailed (sparse) gradients from
+        // sharp edges (kurtosis far above a Gaussian's 3).
+        let n = 256;
+        for kind in [TextureKind::DeadLeaves, TextureKind::Rectangles] {
+            let tex = generate(kind, n, &mut Rng::new(11));
+            let t = tex.texels();
+            let mean = t.iter().map(|&v| v as f64).sum::<f64>() / (n * n) as f64;
+            let mut re: Vec<f64> = t.iter().map(|&v| v as f64 - mean).collect();
+            let mut im = vec![0.0; n * n];
+            for row in 0..n {
+                fft(
+                    &mut re[row * n..(row + 1) * n],
+                    &mut im[row * n..(row + 1) * n],
+                );
+            }
+            for col in 0..n {
+                let mut cr: Vec<f64> = (0..n).map(|r| re[r * n + col]).collect();
+                let mut ci: Vec<f64> = (0..n).map(|r| im[r * n + col]).collect();
+                fft(&mut cr, &mut ci);
+                for r in 0..n {
+                    re[r * n + col] = cr[r];
+                    im[r * n + col] = ci[r];
+                }
+            }
+            // Radially averaged power at 4..64 cycles per tile, then a least-squares slope.
+            let mut power = vec![(0.0f64, 0usize); n / 2];
+            for v in 0..n {
+                for u in 0..n {
+                    let (fu, fv) = (
+                        (u as i64 + n as i64 / 2) % n as i64 - n as i64 / 2,
+                        (v as i64 + n as i64 / 2) % n as i64 - n as i64 / 2,
+                    );
+                    let f = ((fu * fu + fv * fv) as f64).sqrt().round() as usize;
+                    if f < n / 2 {
+                        let i = v * n + u;
+                        power[f].0 += re[i] * re[i] + im[i] * im[i];
+                        power[f].1 += 1;
+                    }
+                }
+            }
+            let pts: Vec<(f64, f64)> = (4..64)
+                .map(|f| ((f as f64).ln(), (power[f].0 / power[f].1 as f64).ln()))
+                .collect();
+            let (mx, my) = (
+                pts.iter().map(|p| p.0).sum::<f64>() / pts.len() as f64,
+                pts.iter().map(|p| p.1).sum::<f64>() / pts.len() as f64,
+            );
+            let slope = pts.iter().map(|p| (p.0 - mx) * (p.1 - my)).sum::<f64>()
+                / pts.iter().map(|p| (p.0 - mx).powi(2)).sum::<f64>();
+            assert!(
+                (-2.6..=-1.5).contains(&slope),
+                "{kind:?}: spectral slope {slope:.2}"
+            );
+            // Kurtosis of horizontal log-reflectance differences.
+            let d: Vec<f64> = (0..n * n)
+                .map(|i| (t[i].ln() - t[(i / n) * n + (i + 1) % n].ln()) as f64)
+                .collect();
+            let m = d.iter().sum::<f64>() / d.len() as f64;
+            let var = d.iter().map(|x| (x - m).powi(2)).sum::<f64>() / d.len() as f64;
+            let kurt =
+                d.iter().map(|x| (x - m).powi(4)).sum::<f64>() / d.len() as f64 / (var * var);
+            eprintln!("{kind:?}: spectral slope {slope:.2}, gradient kurtosis {kurt:.1}");
+            assert!(kurt > 6.0, "{kind:?}: gradient kurtosis {kurt:.1}");
+        }
+    }
 }

@@ -197,15 +197,17 @@ fn edge_events_lie_on_the_edge_where_ground_truth_puts_it() {
 
 #[test]
 fn events_move_with_the_ground_truth_flow() {
-    // Warping a 10 ms slice of events to its middle with the ground-truth flow must sharpen
+    // Warping a 30 ms slice of events to its middle with the ground-truth flow must sharpen
     // the image of events (contrast maximisation); no flow or the reversed flow must not.
     let config = SimConfig {
         camera: "davis346".into(),
         duration_s: 0.2,
         seed: 3,
         trajectory: Some("drone".into()),
+        // Two boxes moving on their own: their events must follow their own flow too.
         scene_options: SceneOptions {
             texture_size: 512,
+            moving_objects: 2,
             ..SceneOptions::default()
         },
         events: Some(noiseless()),
@@ -433,4 +435,27 @@ fn bad_input_is_an_error_that_lists_what_is_allowed() {
         ..small_room(1)
     });
     assert!(e.contains("smooth, handheld, driving, drone"), "{e}");
+}
+
+#[test]
+fn live_mode_paces_sensor_time_to_wall_time() {
+    let mut config = small_room(9);
+    config.duration_s = 0.08;
+    let mut src = SimSource::new(config, true).unwrap();
+    src.open().unwrap();
+    let mut streams = src.start().unwrap();
+    let t0 = std::time::Instant::now();
+    let mut batch = EventBatch::with_capacity(CameraId::Right, 1 << 16);
+    while streams[1].next_batch(&mut batch).unwrap() == StreamStatus::Batch {}
+    assert!(
+        t0.elapsed().as_secs_f64() >= 0.08,
+        "live stream ran ahead of the wall clock"
+    );
+    assert!(src.health(CameraId::Right).events > 0);
+    src.stop().unwrap();
+    assert_eq!(
+        streams[0].next_batch(&mut batch).unwrap(),
+        StreamStatus::End,
+        "stop ends the streams"
+    );
 }
