@@ -10,6 +10,27 @@
 //! `world_from_cam_left`; times are microseconds from the start of the simulation on a clock
 //! shared by both cameras. Everything is a pure function of [`SimConfig`] (seed included):
 //! bit-identical output whatever the thread count.
+//!
+//! ```no_run
+//! use events::CameraId;
+//! use sim::{SimConfig, Simulator};
+//!
+//! let sim = Simulator::new(SimConfig { scene: "desk".into(), camera: "gen3-vga".into(), duration_s: 2.0, ..SimConfig::default() })?;
+//! let mut left = sim.camera_sim(CameraId::Left, 1)?;
+//! let mut events = Vec::new();
+//! while let Some(watermark_us) = left.next_chunk(&mut events) {
+//!     // `events` now holds every left event before `watermark_us`, time-ordered.
+//!     let _ = watermark_us;
+//! }
+//! let depth_m = sim.depth(CameraId::Left, [320.0, 240.0], 1_000_000); // z-depth at t = 1 s
+//! let flow_pxps = sim.flow(CameraId::Left, [320.0, 240.0], 1_000_000); // optical flow, px/s
+//! let poses = sim.ground_truth(); // world_from_cam_left at 1 kHz
+//! # let _ = (depth_m, flow_pxps, poses);
+//! # Ok::<(), sim::SimError>(())
+//! ```
+//!
+//! Tools: `examples/snapshot.rs` writes a rendered frame and an event image as PNG;
+//! `examples/throughput.rs` and `benches/chunk.rs` measure simulated seconds per wall second.
 #![warn(missing_docs)]
 
 mod camera;

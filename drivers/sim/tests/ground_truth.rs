@@ -353,6 +353,7 @@ fn rectified_disparity_of_a_known_plane_is_baseline_times_focal_over_depth() {
     }
     expected.sort_by(f64::total_cmp);
     let expected = expected[expected.len() / 2];
+    eprintln!("disparity {measured:.3} px (peak NCC {c:.3}), f·B/Z = {expected:.3} px");
     assert!(
         c > 0.3,
         "no stereo correlation: peak NCC {c:.3} at {best} px"
