@@ -173,3 +173,55 @@ fn a_cut_off_recording_replays_what_it_holds_and_says_so() {
     let o = sdevo(&["info", cut.to_str().expect("path")]);
     assert!(text(&o).contains("cut off"), "{}", text(&o));
 }
+
+#[test]
+fn out_of_order_events_are_reported_not_hidden() {
+    use events::{
+        CameraId, CameraInfo, Event, EventBatch, Polarity, SensorTime, SourceInfo, SourceKind,
+        SyncRole, Vendor,
+    };
+    // libcaer payloads (iniVation) can carry time going backwards; EVT 3.0 cannot.
+    let cam = |id| CameraInfo {
+        id,
+        vendor: Vendor::Inivation,
+        model: "DAVIS346".into(),
+        serial: String::new(),
+        width: 346,
+        height: 260,
+        sync_role: SyncRole::Unknown,
+        origin: String::new(),
+    };
+    let info = SourceInfo {
+        name: "test".into(),
+        kind: SourceKind::Replay,
+        cameras: vec![cam(CameraId::Left), cam(CameraId::Right)],
+        shared_clock: true,
+        calibration: None,
+        ground_truth: vec![],
+    };
+    let path = tmp("disorder.mcap");
+    let mut rec = recording::Recorder::create(&path, &info, recording::RecorderConfig::default())
+        .expect("create");
+    for id in CameraId::BOTH {
+        let mut b = EventBatch::with_capacity(id, 64);
+        for t in [10, 20, 15, 30, 25, 150_000] {
+            b.events.push(Event::new(t, 1, 1, Polarity::On));
+        }
+        b.advance_watermark(SensorTime(150_000));
+        rec.write_batch(&b).expect("write");
+    }
+    rec.finish().expect("finish");
+    let p = path.to_str().expect("path");
+    let t = text(&sdevo(&["info", p]));
+    assert!(t.contains("2 out-of-order events"), "{t}");
+    let o = sdevo(&["replay", p, "--json", "--quiet"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let last = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .last()
+        .map(str::to_string)
+        .unwrap_or_default();
+    let j: serde_json::Value = serde_json::from_str(&last).expect("summary");
+    assert_eq!(j["summary"]["out_of_order"], serde_json::json!([2, 2]));
+    assert_eq!(j["summary"]["events"], serde_json::json!([6, 6]));
+}

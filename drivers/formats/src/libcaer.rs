@@ -4,7 +4,9 @@
 //! Record: u32 LE data word (bit 0 valid, bit 1 polarity, bits 16..2 y, bits 31..17 x), then
 //! i32 LE timestamp holding the low 31 bits of device time in µs. The packet's `time_base` (ns)
 //! carries the rest: event time = `time_base` + timestamp, plus 2^31 µs once the timestamp
-//! decreases inside the packet.
+//! wraps inside the packet. libcaer_driver adds 2^31 µs on any decrease; we count a wrap only
+//! when the timestamp drops by more than 2^30 µs, so an out-of-order event stays in place (and
+//! is reported as such) instead of jumping 35 minutes ahead.
 
 use events::{Event, EventBatch, Polarity, SensorTime};
 
@@ -45,10 +47,14 @@ impl LibcaerDecoder {
             self.errors += 1;
             return;
         }
-        if ts < self.last_ts {
+        // A wrap drops the timestamp by nearly 2^31; a small step back is an out-of-order event
+        // (reported downstream), not 35 minutes of lost time.
+        if self.last_ts - ts > TS_WRAP_US / 2 {
             self.base_us += TS_WRAP_US;
+            self.last_ts = ts;
+        } else {
+            self.last_ts = self.last_ts.max(ts);
         }
-        self.last_ts = ts;
         let x = (data >> 17) as u16;
         let y = ((data >> 2) & 0x7FFF) as u16;
         if (self.width != 0 && x >= self.width) || (self.height != 0 && y >= self.height) {
@@ -156,6 +162,21 @@ mod tests {
         assert_eq!(d.decode(&bytes, &mut b), bytes.len());
         assert_eq!(b.events, evs);
         assert_eq!(d.errors(), 0);
+    }
+
+    #[test]
+    fn small_steps_back_are_not_wraps() {
+        let evs: Vec<Event> = [10, 20, 15, 30]
+            .iter()
+            .map(|&t| Event::new(t, 1, 1, Polarity::On))
+            .collect();
+        let mut bytes = Vec::new();
+        let tb = encode_packet(&evs, &mut bytes);
+        let mut d = LibcaerDecoder::new(0, 0);
+        d.begin_packet(tb);
+        let mut b = EventBatch::with_capacity(CameraId::Left, 8);
+        d.decode(&bytes, &mut b);
+        assert_eq!(b.events, evs);
     }
 
     #[test]

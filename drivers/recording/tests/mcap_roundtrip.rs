@@ -194,6 +194,24 @@ fn write_then_replay_gives_identical_events_poses_and_metadata() {
         assert!(got_info.shared_clock);
         assert_eq!(got_info.calibration, inf.calibration);
         assert_eq!(got_info.ground_truth, inf.ground_truth);
+        // The estimated pose comes back bit for bit.
+        let mut sc = Scanner::open(&path).expect("scanner");
+        let mut poses = Vec::new();
+        while let Some(()) = sc
+            .next_with(|item| {
+                if let recording::read::Item::Message { topic, data, .. } = item
+                    && topic.topic == "/pose"
+                {
+                    poses.push(recording::ros2::PoseStampedMsg::from_cdr(data).expect("pose"));
+                }
+            })
+            .expect("read")
+        {}
+        assert_eq!(poses.len(), 1);
+        assert_eq!(
+            (poses[0].t_us, poses[0].pose, poses[0].frame_id.as_str()),
+            (1_100_000, Pose::IDENTITY, "world")
+        );
         let s = inspect(&path, false, |_| {}).expect("inspect");
         let pose = s
             .topics
