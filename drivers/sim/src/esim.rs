@@ -161,6 +161,8 @@ pub(crate) struct PixelBank {
     rng: Vec<u64>,
     next_noise_us: Vec<f64>,
     noise_rate_hz: Vec<f32>,
+    /// Scratch: `(time µs, log correction)` breakpoints of the current interval.
+    pieces: Vec<(f64, f32)>,
 }
 
 /// Per-interval constants shared by all pixels.
@@ -195,6 +197,7 @@ impl PixelBank {
             rng: Vec::with_capacity(n),
             next_noise_us: Vec::with_capacity(n),
             noise_rate_hz: Vec::with_capacity(n),
+            pieces: Vec::new(),
         };
         let cam_seed = hash2(seed, 0xE5_1000 + camera);
         for (i, &l) in l0.iter().enumerate() {
@@ -234,7 +237,10 @@ impl PixelBank {
         let on_fraction = cfg.background_on_fraction;
         // Flicker: the renders hold ln(E·k(t)); between them add the part of ln k(t) a straight
         // line misses, on pieces of 1/16 period.
-        let pieces: Vec<(f64, f32)> = match iv.flicker {
+        // Reused between calls (taken out of `self` while the pixels borrow it mutably).
+        let mut pieces = std::mem::take(&mut self.pieces);
+        pieces.clear();
+        match iv.flicker {
             Some(f) if f.amplitude > 0.0 => {
                 let g = |t_us: f64| {
                     (1.0 + f.amplitude
@@ -243,16 +249,14 @@ impl PixelBank {
                 };
                 let n = ((span * 1e-6 * f.frequency_hz * 16.0).ceil() as usize).max(1);
                 let (g0, g1) = (g(t0), g(t1));
-                (0..=n)
-                    .map(|k| {
-                        let t = t0 + span * k as f64 / n as f64;
-                        let a = (t - t0) / span;
-                        (t, (g(t) - (g0 + (g1 - g0) * a)) as f32)
-                    })
-                    .collect()
+                pieces.extend((0..=n).map(|k| {
+                    let t = t0 + span * k as f64 / n as f64;
+                    let a = (t - t0) / span;
+                    (t, (g(t) - (g0 + (g1 - g0) * a)) as f32)
+                }));
             }
-            _ => vec![(t0, 0.0), (t1, 0.0)],
-        };
+            _ => pieces.extend([(t0, 0.0), (t1, 0.0)]),
+        }
         let mut max_change = 0.0f32;
         for (i, &lb) in l1.iter().enumerate() {
             let la = self.l_prev[i];
@@ -279,6 +283,7 @@ impl PixelBank {
             }
             self.l_prev[i] = lb;
         }
+        self.pieces = pieces;
         max_change
     }
 
