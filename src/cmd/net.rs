@@ -97,21 +97,39 @@ pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
             }
             Ok(())
         }
-        NetCommand::Forward { weights, input, output, single_thread } => {
+        NetCommand::Forward {
+            weights,
+            input,
+            output,
+            single_thread,
+        } => {
             let net = load(weights)?;
-            let bytes = std::fs::read(input).with_context(|| format!("reading {}", input.display()))?;
-            let sd = StateDict::from_bytes(&bytes).with_context(|| format!("parsing {}", input.display()))?;
+            let bytes =
+                std::fs::read(input).with_context(|| format!("reading {}", input.display()))?;
+            let sd = StateDict::from_bytes(&bytes)
+                .with_context(|| format!("parsing {}", input.display()))?;
             let Some(v) = sd.tensors.get("voxels") else {
                 bail!("{}: no tensor named `voxels`", input.display());
             };
             let bins = net.dims().bins;
             let [b, h, w] = v.shape[..] else {
-                bail!("{}: `voxels` has shape {:?}, expected [{bins}, H, W]", input.display(), v.shape);
+                bail!(
+                    "{}: `voxels` has shape {:?}, expected [{bins}, H, W]",
+                    input.display(),
+                    v.shape
+                );
             };
             if b != bins {
-                bail!("{}: `voxels` has {b} bins, the network expects {bins}", input.display());
+                bail!(
+                    "{}: `voxels` has {b} bins, the network expects {bins}",
+                    input.display()
+                );
             }
-            let threads = if *single_thread { Threads::Single } else { Threads::All };
+            let threads = if *single_thread {
+                Threads::Single
+            } else {
+                Threads::All
+            };
             let mut scratch = FrameScratch::new(threads);
             let mut out = FrameFeatures::default();
             net.encode(&v.data, h, w, true, &mut scratch, &mut out)
@@ -125,7 +143,8 @@ pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
                 ("imap", &ishape[..], &out.imap[..]),
                 ("scores", &sshape[..], &out.scores[..]),
             ]);
-            std::fs::write(output, file).with_context(|| format!("writing {}", output.display()))?;
+            std::fs::write(output, file)
+                .with_context(|| format!("writing {}", output.display()))?;
             if !quiet {
                 eprintln!(
                     "{}×{} voxels → fmap {:?}, imap {:?}, scores {:?} in {}",

@@ -177,7 +177,9 @@ pub fn run(args: &ReplayArgs, quiet: bool) -> Result<()> {
         for id in CameraId::BOTH {
             let n = stats.before_start[id.index()];
             if n > 0 {
-                eprintln!("note: {n} {id} events came before the first window (it starts at the first left event) and were left out");
+                eprintln!(
+                    "note: {n} {id} events came before the first window (it starts at the first left event) and were left out"
+                );
             }
         }
         if stats.stalled_windows > 0 {
