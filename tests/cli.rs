@@ -225,3 +225,50 @@ fn out_of_order_events_are_reported_not_hidden() {
     assert_eq!(j["summary"]["out_of_order"], serde_json::json!([2, 2]));
     assert_eq!(j["summary"]["events"], serde_json::json!([6, 6]));
 }
+
+#[test]
+fn net_info_reads_every_weight_format_alike() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/net");
+    let mut seen = Vec::new();
+    for (file, format) in [
+        ("small.safetensors", "safetensors"),
+        ("small_checkpoint.pth", "pytorch"),
+        ("small_legacy_fp16.pth", "pytorch"),
+    ] {
+        let p = dir.join(file);
+        let o = sdevo(&[
+            "net",
+            "info",
+            "--weights",
+            p.to_str().expect("path"),
+            "--json",
+        ]);
+        assert!(o.status.success(), "{file}: {}", text(&o));
+        let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+        assert!(
+            j["format"].as_str().unwrap_or("").contains(format),
+            "{file}: {j}"
+        );
+        assert_eq!(
+            (
+                j["dims"]["dim"].as_u64(),
+                j["dims"]["dim_fnet"].as_u64(),
+                j["dims"]["dim_inet"].as_u64()
+            ),
+            (Some(8), Some(16), Some(32))
+        );
+        seen.push(j["params"]["total"].as_u64());
+    }
+    assert!(
+        seen.windows(2).all(|w| w[0] == w[1]),
+        "parameter counts differ: {seen:?}"
+    );
+    let bad = tmp("bad.pth");
+    std::fs::write(&bad, b"PK\x03\x04 not really a zip").expect("write");
+    let o = sdevo(&["net", "info", "--weights", bad.to_str().expect("path")]);
+    assert!(
+        !o.status.success() && !text(&o).contains("panicked"),
+        "{}",
+        text(&o)
+    );
+}

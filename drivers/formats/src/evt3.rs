@@ -252,11 +252,13 @@ impl Evt3Encoder {
         self.clamped
     }
 
+    #[inline(always)]
     fn push(out: &mut Vec<u8>, w: u16) {
         out.extend_from_slice(&w.to_le_bytes());
     }
 
     /// Brings the stream's time to `t` (µs, absolute), writing TIME_HIGH steps and TIME_LOW.
+    #[inline]
     fn set_time(&mut self, t: i64, out: &mut Vec<u8>) -> i64 {
         let t = match self.time {
             None => {
@@ -291,6 +293,8 @@ impl Evt3Encoder {
 
     /// Appends the words for `events` (time-sorted) to `out`.
     pub fn encode(&mut self, events: &[Event], out: &mut Vec<u8>) {
+        // At most TIME_LOW + ADDR_Y + ADDR_X per event, plus TIME_HIGH steps (reserved as met).
+        out.reserve(6 * events.len() + 8);
         let mut i = 0;
         while i < events.len() {
             let e = events[i];
