@@ -173,7 +173,7 @@ pub const SCENE_NAMES: [&str; 4] = ["room", "street", "desk", "random"];
 pub struct SceneOptions {
     /// Number of independently moving boxes to add.
     pub moving_objects: usize,
-    /// Night lighting: low irradiance and 100 Hz flicker.
+    /// Night lighting: 3 % irradiance and ±10 % lamp flicker at 100 Hz.
     pub night: bool,
     /// Texture width in texels (a power of two, 64..=4096).
     pub texture_size: usize,
@@ -246,9 +246,12 @@ impl Scene {
         if options.night {
             scene.lighting.irradiance *= 0.03;
             scene.lighting.sky = [0.05, 0.02];
+            // 100 Hz from 50 Hz mains; ±10 % is between incandescent (≈5–15 %) and magnetic-
+            // ballast fluorescent lamps (≈30 %). The pixel low-pass in the dark is not modelled,
+            // so deeper flicker would overstate the event rate.
             scene.lighting.flicker = Some(Flicker {
                 frequency_hz: 100.0,
-                amplitude: 0.3,
+                amplitude: 0.1,
             });
         }
         Ok(scene)
