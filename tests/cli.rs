@@ -272,3 +272,81 @@ fn net_info_reads_every_weight_format_alike() {
         text(&o)
     );
 }
+
+#[test]
+fn the_simulator_runs_through_the_live_path_and_records_ground_truth() {
+    let o = sdevo(&[
+        "replay",
+        "sim:room:davis240:7",
+        "--duration",
+        "0.3",
+        "--json",
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&o.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("JSON line"))
+        .collect();
+    assert_eq!(lines.len(), 3 + 1, "three 100 ms windows and a summary");
+    for w in &lines[..3] {
+        assert!(
+            w["events_left"].as_u64().unwrap_or(0) > 1000
+                && w["events_right"].as_u64().unwrap_or(0) > 1000,
+            "{w}"
+        );
+        assert_eq!(w["stalled"], serde_json::json!([false, false]));
+    }
+    let out = tmp("sim.mcap");
+    let o = sdevo(&[
+        "record",
+        "--from",
+        "sim:room:davis240:7",
+        "--duration",
+        "0.3",
+        "-o",
+        out.to_str().expect("path"),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let o = sdevo(&["info", out.to_str().expect("path"), "--json"]);
+    let j: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(j["cameras"].as_array().map(Vec::len), Some(2));
+    assert_eq!(j["calibration"], "sdevo");
+    let gt = j["topics"]
+        .as_array()
+        .and_then(|t| t.iter().find(|t| t["topic"] == "/ground_truth").cloned());
+    assert!(
+        gt.is_some_and(|t| t["messages"].as_u64().unwrap_or(0) >= 60),
+        "ground truth at ≥ 200 Hz: {j}"
+    );
+    // The same seed gives the same events, whichever command produced them.
+    let again = tmp("sim2.mcap");
+    let o = sdevo(&[
+        "simulate",
+        "--scene",
+        "room",
+        "--camera",
+        "davis240",
+        "--seed",
+        "7",
+        "--duration",
+        "0.3",
+        "-o",
+        again.to_str().expect("path"),
+        "--quiet",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let a = sdevo(&["info", out.to_str().expect("path"), "--json", "--digest"]);
+    let b = sdevo(&["info", again.to_str().expect("path"), "--json", "--digest"]);
+    let (a, b): (serde_json::Value, serde_json::Value) = (
+        serde_json::from_slice(&a.stdout).expect("json"),
+        serde_json::from_slice(&b.stdout).expect("json"),
+    );
+    for c in 0..2 {
+        assert_eq!(
+            a["cameras"][c]["sha256_canonical"], b["cameras"][c]["sha256_canonical"],
+            "camera {c}"
+        );
+    }
+}

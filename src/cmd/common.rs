@@ -20,12 +20,77 @@ pub struct SourceArgs {
     /// Skip this many seconds of sensor time at the start.
     #[arg(long, value_name = "SECONDS", default_value_t = 0.0)]
     pub start: f64,
-    /// Stop after this many seconds of sensor time.
+    /// Stop after this many seconds of sensor time (a simulated source runs 10 s by default).
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
+    /// Run a `sim:` source in real time as a live source (live overflow policy: a late
+    /// consumer loses the oldest batches, counted), instead of as fast as possible.
+    #[arg(long)]
+    pub live: bool,
+}
+
+/// An opened source of either kind the CLI knows today.
+pub enum AnySource {
+    /// Recordings.
+    Replay(ReplaySource),
+    /// The simulator.
+    Sim(Box<sim::SimSource>),
+}
+
+impl AnySource {
+    /// The source as the trait every consumer uses.
+    pub fn as_source(&mut self) -> &mut dyn events::EventSource {
+        match self {
+            AnySource::Replay(r) => r,
+            AnySource::Sim(s) => s.as_mut(),
+        }
+    }
+
+    /// Problems met while streaming that did not stop it.
+    pub fn warnings(&self) -> Vec<String> {
+        match self {
+            AnySource::Replay(r) => r.warnings(),
+            AnySource::Sim(_) => Vec::new(),
+        }
+    }
 }
 
 impl SourceArgs {
+    /// The source named by `files`: `sim:SCENE[:CAMERA[:SEED]]` for the simulator, else one
+    /// recording (both cameras) or two (left, right).
+    pub fn open(&self, files: &[PathBuf]) -> Result<AnySource> {
+        if let [one] = files
+            && let Some(spec) = one.to_str().and_then(|s| s.strip_prefix("sim:"))
+        {
+            let mut parts = spec.split(':');
+            let scene = parts.next().unwrap_or("room").to_string();
+            let camera = parts.next().unwrap_or("davis346").to_string();
+            let seed = match parts.next() {
+                Some(s) => s
+                    .parse()
+                    .with_context(|| format!("sim:{spec}: seed {s:?} is not a whole number"))?,
+                None => 0,
+            };
+            if self.start != 0.0 {
+                bail!("--start does not apply to a simulated source");
+            }
+            let config = sim::SimConfig {
+                scene,
+                camera,
+                seed,
+                duration_s: self.duration.unwrap_or(10.0),
+                ..sim::SimConfig::default()
+            };
+            let source =
+                sim::SimSource::new(config, self.live).with_context(|| format!("sim:{spec}"))?;
+            return Ok(AnySource::Sim(Box::new(source)));
+        }
+        if self.live {
+            bail!("--live applies to simulated sources (sim:SCENE); recordings replay losslessly");
+        }
+        self.replay(files).map(AnySource::Replay)
+    }
+
     /// A replay source over `files` (one file, or left and right files).
     pub fn replay(&self, files: &[PathBuf]) -> Result<ReplaySource> {
         if files.is_empty() || files.len() > 2 {

@@ -50,7 +50,7 @@ fn camera_role(
 
 fn to_json(file: &std::path::Path, s: &RecordingSummary) -> Value {
     let n_ev = s.event_topics().count();
-    let cameras: Vec<Value> = s
+    let mut cameras: Vec<Value> = s
         .event_topics()
         .enumerate()
         .map(|(i, t)| {
@@ -84,6 +84,8 @@ fn to_json(file: &std::path::Path, s: &RecordingSummary) -> Value {
             c
         })
         .collect();
+    // Left first, whatever order the topics appear in the file.
+    cameras.sort_by_key(|c| c["camera"] != "left");
     let topics: Vec<Value> = s
         .topics
         .iter()

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use events::{CameraId, EventSource};
+use events::CameraId;
 use recording::{ChunkCompression, Recorder, RecorderConfig};
 use transport::{BatchReceiver, Delivery, Pacer, RingConfig, SystemClock};
 
@@ -15,7 +15,8 @@ use super::common::SourceArgs;
 /// Arguments of `sdevo record`.
 #[derive(Args, Debug)]
 pub struct RecordArgs {
-    /// Recording(s) to copy: one with both cameras, or two (left then right).
+    /// Source: one recording with both cameras, two (left then right), or
+    /// `sim:SCENE[:CAMERA[:SEED]]`.
     #[arg(long = "from", required = true, num_args = 1..=2, value_name = "FILE")]
     pub from: Vec<PathBuf>,
     /// Output MCAP file (written as OUT.partial until complete).
@@ -42,7 +43,8 @@ pub fn run(args: &RecordArgs, quiet: bool) -> Result<()> {
     if args.from.iter().any(|f| f == &args.output) {
         bail!("{}: refusing to overwrite the input", args.output.display());
     }
-    let mut source = args.source.replay(&args.from)?;
+    let mut any = args.source.open(&args.from)?;
+    let source = any.as_source();
     let info = source.open().context("opening the source")?.clone();
     let pacer = match args.speed {
         None => None,
@@ -92,7 +94,7 @@ pub fn run(args: &RecordArgs, quiet: bool) -> Result<()> {
     let summary = rec
         .finish()
         .with_context(|| format!("finishing {}", args.output.display()))?;
-    for w in source.warnings() {
+    for w in any.warnings() {
         eprintln!("warning: {w}");
     }
     if !quiet {

@@ -5,7 +5,7 @@ use std::sync::Arc;
 
 use anyhow::{Context, Result, bail};
 use clap::Args;
-use events::{CameraId, EventSource, StereoWindow};
+use events::{CameraId, StereoWindow};
 use serde_json::json;
 use transport::{Pacer, RingConfig, StereoReceiver, SyncConfig, SystemClock};
 
@@ -14,7 +14,7 @@ use super::common::{SourceArgs, parse_sync};
 /// Arguments of `sdevo replay`.
 #[derive(Args, Debug)]
 pub struct ReplayArgs {
-    /// One recording with both cameras, or two (left then right).
+    /// One recording with both cameras, two (left then right), or `sim:SCENE[:CAMERA[:SEED]]`.
     #[arg(required = true, num_args = 1..=2)]
     pub files: Vec<PathBuf>,
     #[command(flatten)]
@@ -42,7 +42,8 @@ pub fn run(args: &ReplayArgs, quiet: bool) -> Result<()> {
     if args.window_ms == 0 {
         bail!("--window-ms must be positive");
     }
-    let mut source = args.source.replay(&args.files)?;
+    let mut any = args.source.open(&args.files)?;
+    let source = any.as_source();
     let info = source.open().context("opening the recording")?.clone();
     let mapping = parse_sync(&args.sync, info.shared_clock)?;
     if !info.is_stereo() && !quiet {
@@ -126,7 +127,7 @@ pub fn run(args: &ReplayArgs, quiet: bool) -> Result<()> {
     rx.shutdown();
     let _ = source.stop();
     let wall = started.elapsed().as_secs_f64();
-    let warnings = source.warnings();
+    let warnings = any.warnings();
     if args.json {
         println!(
             "{}",
