@@ -32,7 +32,7 @@ pub struct SourceArgs {
 /// An opened source of either kind the CLI knows today.
 pub enum AnySource {
     /// Recordings.
-    Replay(ReplaySource),
+    Replay(Box<ReplaySource>),
     /// The simulator.
     Sim(Box<sim::SimSource>),
 }
@@ -41,7 +41,7 @@ impl AnySource {
     /// The source as the trait every consumer uses.
     pub fn as_source(&mut self) -> &mut dyn events::EventSource {
         match self {
-            AnySource::Replay(r) => r,
+            AnySource::Replay(r) => r.as_mut(),
             AnySource::Sim(s) => s.as_mut(),
         }
     }
@@ -88,7 +88,7 @@ impl SourceArgs {
         if self.live {
             bail!("--live applies to simulated sources (sim:SCENE); recordings replay losslessly");
         }
-        self.replay(files).map(AnySource::Replay)
+        self.replay(files).map(|r| AnySource::Replay(Box::new(r)))
     }
 
     /// A replay source over `files` (one file, or left and right files).
