@@ -7,8 +7,11 @@
 #![warn(missing_docs)]
 
 pub mod digest;
+pub mod evt2;
+pub mod evt21;
 pub mod evt3;
 pub mod libcaer;
+pub mod raw;
 
 use events::EventBatch;
 
@@ -122,6 +125,14 @@ pub fn decoder_for(
 ) -> Result<Box<dyn Decoder>, DecoderError> {
     match encoding {
         Encoding::Evt3 => Ok(Box::new(evt3::Evt3Decoder::new(width, height))),
+        Encoding::Evt2 => Ok(Box::new(evt2::Evt2Decoder::new(width, height))),
+        // A packet's encoding string carries no byte order: OpenEB's default for a format
+        // without an `endianness` option is the plain little-endian u64.
+        Encoding::Evt21 => Ok(Box::new(evt21::Evt21Decoder::new(
+            width,
+            height,
+            evt21::Evt21Endianness::Little,
+        ))),
         Encoding::Libcaer => Ok(Box::new(libcaer::LibcaerDecoder::new(width, height))),
         other => Err(DecoderError::Unsupported(other)),
     }
