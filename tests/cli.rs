@@ -178,27 +178,16 @@ fn a_cut_off_recording_replays_what_it_holds_and_says_so() {
 fn out_of_order_events_are_reported_not_hidden() {
     use events::{
         CameraId, CameraInfo, Event, EventBatch, Polarity, SensorTime, SourceInfo, SourceKind,
-        SyncRole, Vendor,
+        Vendor,
     };
     // libcaer payloads (iniVation) can carry time going backwards; EVT 3.0 cannot.
-    let cam = |id| CameraInfo {
-        id,
-        vendor: Vendor::Inivation,
-        model: "DAVIS346".into(),
-        serial: String::new(),
-        width: 346,
-        height: 260,
-        sync_role: SyncRole::Unknown,
-        origin: String::new(),
-    };
-    let info = SourceInfo {
-        name: "test".into(),
-        kind: SourceKind::Replay,
-        cameras: vec![cam(CameraId::Left), cam(CameraId::Right)],
-        shared_clock: true,
-        calibration: None,
-        ground_truth: vec![],
-    };
+    let cam = |id| CameraInfo::new(id, Vendor::Inivation, "DAVIS346", 346, 260);
+    let info = SourceInfo::new(
+        "test",
+        SourceKind::Replay,
+        vec![cam(CameraId::Left), cam(CameraId::Right)],
+        true,
+    );
     let path = tmp("disorder.mcap");
     let mut rec = recording::Recorder::create(&path, &info, recording::RecorderConfig::default())
         .expect("create");

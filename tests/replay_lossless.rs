@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use events::{
     CameraId, CameraInfo, Event, EventBatch, EventSource, Polarity, SensorTime, SourceInfo,
-    SourceKind, StereoWindow, SyncRole, Vendor,
+    SourceKind, StereoWindow, Vendor,
 };
 use recording::{Recorder, RecorderConfig, ReplayConfig, ReplaySource};
 use transport::{RingConfig, StereoReceiver, SyncConfig};
@@ -18,24 +18,13 @@ fn tmp(name: &str) -> PathBuf {
 
 #[test]
 fn unbalanced_stereo_replay_loses_nothing() {
-    let cam = |id| CameraInfo {
-        id,
-        vendor: Vendor::Prophesee,
-        model: "test".into(),
-        serial: String::new(),
-        width: 640,
-        height: 480,
-        sync_role: SyncRole::Unknown,
-        origin: String::new(),
-    };
-    let info = SourceInfo {
-        name: "test".into(),
-        kind: SourceKind::Replay,
-        cameras: vec![cam(CameraId::Left), cam(CameraId::Right)],
-        shared_clock: true,
-        calibration: None,
-        ground_truth: vec![],
-    };
+    let cam = |id| CameraInfo::new(id, Vendor::Prophesee, "test", 640, 480);
+    let info = SourceInfo::new(
+        "test",
+        SourceKind::Replay,
+        vec![cam(CameraId::Left), cam(CameraId::Right)],
+        true,
+    );
     let path = tmp("unbalanced.mcap");
     let mut rec = Recorder::create(&path, &info, RecorderConfig::default()).expect("create");
     // Left: 4 Mev/s for 3 s; right: 2 kev/s. Batches of 5 ms each, written in time order.

@@ -148,6 +148,20 @@ pub struct CameraInfo {
 }
 
 impl CameraInfo {
+    /// A camera known only by maker, model and size: no serial, sync role unknown, no origin.
+    pub fn new(id: CameraId, vendor: Vendor, model: &str, width: u16, height: u16) -> CameraInfo {
+        CameraInfo {
+            id,
+            vendor,
+            model: model.to_string(),
+            serial: String::new(),
+            width,
+            height,
+            sync_role: SyncRole::Unknown,
+            origin: String::new(),
+        }
+    }
+
     /// Whether `(x, y)` is a valid pixel of this sensor.
     #[inline]
     pub fn contains(&self, x: u16, y: u16) -> bool {

@@ -45,6 +45,23 @@ pub struct SourceInfo {
 }
 
 impl SourceInfo {
+    /// A source with these cameras and nothing stored with it (no calibration, no ground truth).
+    pub fn new(
+        name: &str,
+        kind: SourceKind,
+        cameras: Vec<CameraInfo>,
+        shared_clock: bool,
+    ) -> SourceInfo {
+        SourceInfo {
+            name: name.to_string(),
+            kind,
+            cameras,
+            shared_clock,
+            calibration: None,
+            ground_truth: Vec::new(),
+        }
+    }
+
     /// The info of camera `id`, if the source has it.
     pub fn camera(&self, id: CameraId) -> Option<&CameraInfo> {
         self.cameras.iter().find(|c| c.id == id)

@@ -5,32 +5,15 @@ use std::hint::black_box;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use events::{
-    CameraId, CameraInfo, Event, EventBatch, Polarity, SensorTime, SourceInfo, SourceKind,
-    SyncRole, Vendor,
+    CameraId, CameraInfo, Event, EventBatch, Polarity, SensorTime, SourceInfo, SourceKind, Vendor,
 };
 use recording::{ChunkCompression, Recorder, RecorderConfig, inspect};
 
 const N: usize = 2_000_000;
 
 fn info() -> SourceInfo {
-    let cam = |id| CameraInfo {
-        id,
-        vendor: Vendor::Prophesee,
-        model: "bench".into(),
-        serial: String::new(),
-        width: 640,
-        height: 480,
-        sync_role: SyncRole::Unknown,
-        origin: String::new(),
-    };
-    SourceInfo {
-        name: "bench".into(),
-        kind: SourceKind::Replay,
-        cameras: vec![cam(CameraId::Left)],
-        shared_clock: true,
-        calibration: None,
-        ground_truth: vec![],
-    }
+    let left = CameraInfo::new(CameraId::Left, Vendor::Prophesee, "bench", 640, 480);
+    SourceInfo::new("bench", SourceKind::Replay, vec![left], true)
 }
 
 /// Edge-like events: runs along rows at one time (as real sensors emit them), 5 Mev/s.

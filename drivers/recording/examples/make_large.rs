@@ -4,8 +4,7 @@
 use std::path::PathBuf;
 
 use events::{
-    CameraId, CameraInfo, Event, EventBatch, Polarity, SensorTime, SourceInfo, SourceKind,
-    SyncRole, Vendor,
+    CameraId, CameraInfo, Event, EventBatch, Polarity, SensorTime, SourceInfo, SourceKind, Vendor,
 };
 use recording::{Recorder, RecorderConfig};
 
@@ -20,24 +19,13 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         .ok_or("usage: make_large OUT.mcap GIGA_EVENTS")?
         .parse()?;
     let total = (giga * 1e9) as u64;
-    let cam = |id| CameraInfo {
-        id,
-        vendor: Vendor::Prophesee,
-        model: "synthetic".into(),
-        serial: String::new(),
-        width: 640,
-        height: 480,
-        sync_role: SyncRole::Unknown,
-        origin: String::new(),
-    };
-    let info = SourceInfo {
-        name: "make_large".into(),
-        kind: SourceKind::Replay,
-        cameras: vec![cam(CameraId::Left), cam(CameraId::Right)],
-        shared_clock: true,
-        calibration: None,
-        ground_truth: vec![],
-    };
+    let cam = |id| CameraInfo::new(id, Vendor::Prophesee, "synthetic", 640, 480);
+    let info = SourceInfo::new(
+        "make_large",
+        SourceKind::Replay,
+        vec![cam(CameraId::Left), cam(CameraId::Right)],
+        true,
+    );
     let mut rec = Recorder::create(&out, &info, RecorderConfig::default())?;
     let mut batches = [
         EventBatch::with_capacity(CameraId::Left, 1 << 15),
