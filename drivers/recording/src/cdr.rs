@@ -1,4 +1,5 @@
-//! Minimal ROS 2 CDR (XCDR1, the encoding rosbag2 stores): primitives aligned to their size
+//! Minimal ROS 2 CDR (XCDR1, the encoding rosbag2 stores; firmware-notes/ros-event-packets.md):
+//! primitives aligned to their size
 //! relative to the end of the 4-byte encapsulation header, strings as u32 length (with the NUL)
 //! + bytes + NUL, sequences as u32 count + elements.
 

@@ -1,4 +1,5 @@
-//! The ROS 2 messages sdevo reads and writes, their CDR layout and their schema texts.
+//! The ROS 2 messages sdevo reads and writes, their CDR layout and their schema texts
+//! (firmware-notes/ros-event-packets.md).
 
 use events::{HostTime, Pose};
 
