@@ -1,7 +1,6 @@
 //! Minimal ROS 2 CDR (XCDR1, the encoding rosbag2 stores; firmware-notes/ros-event-packets.md):
-//! primitives aligned to their size
-//! relative to the end of the 4-byte encapsulation header, strings as u32 length (with the NUL)
-//! + bytes + NUL, sequences as u32 count + elements.
+//! primitives aligned to their size relative to the end of the 4-byte encapsulation header,
+//! strings as u32 length (with the NUL) + bytes + NUL, sequences as u32 count + elements.
 
 /// CDR decoding failed: the message is shorter than its fields or malformed.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
