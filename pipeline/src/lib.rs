@@ -3,4 +3,5 @@
 #![warn(missing_docs)]
 
 pub mod net;
+pub mod track;
 pub mod voxel;
