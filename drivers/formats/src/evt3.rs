@@ -305,24 +305,34 @@ impl Evt3Encoder {
             }
             // Gather the run of events at this time, row and polarity with x within 12 of e.x
             // and increasing: a vector word needs at least three of them to pay off.
-            let mut mask: u32 = 1;
-            let mut j = i + 1;
-            while j < events.len() {
-                let f = events[j];
-                if f.t.max(t) != t || f.y != e.y || f.polarity != e.polarity || f.x <= e.x {
-                    break;
-                }
-                let d = (f.x - e.x) as u32;
-                if d >= 12 || mask & (1 << d) != 0 {
-                    break;
-                }
-                mask |= 1 << d;
-                j += 1;
-            }
+            let (mask, mut j) = Self::gather(events, i + 1, t, e, e.x, 1);
             if mask.count_ones() >= 3 && e.x as u32 + 12 <= 0x7FF {
                 let pol = (e.polarity.bit() as u16) << 11;
                 Self::push(out, (ty::VECT_BASE_X << 12) | pol | (e.x & 0x7FF));
                 Self::push(out, (ty::VECT_12 << 12) | mask as u16);
+                // The base moves on by 12 after each VECT_12: continue the run in further
+                // words while the next 12 columns hold events of the same row, time and sign.
+                let mut base = e.x + 12;
+                let mut last_x = events[j - 1].x;
+                while j < events.len() && base as u32 + 12 <= 0x7FF {
+                    let f = events[j];
+                    if f.t > t
+                        || f.y != e.y
+                        || f.polarity != e.polarity
+                        || f.x < base
+                        || f.x <= last_x
+                    {
+                        break;
+                    }
+                    let (m, k) = Self::gather(events, j, t, e, base, 0);
+                    if m == 0 {
+                        break;
+                    }
+                    Self::push(out, (ty::VECT_12 << 12) | m as u16);
+                    last_x = events[k - 1].x;
+                    j = k;
+                    base += 12;
+                }
                 for f in &events[i + 1..j] {
                     if f.t < t {
                         self.clamped += 1;
@@ -335,6 +345,35 @@ impl Evt3Encoder {
                 i += 1;
             }
         }
+    }
+
+    /// Collects, from `events[j..]`, the run at time `t` (or earlier, then clamped) with `e`'s
+    /// row and polarity and strictly increasing x in `[base, base + 12)`, starting from `mask`
+    /// (bit 0 set when `e` itself is at `base`). Returns the mask and the end of the run.
+    #[inline(always)]
+    fn gather(
+        events: &[Event],
+        mut j: usize,
+        t: i64,
+        e: Event,
+        base: u16,
+        mut mask: u32,
+    ) -> (u32, usize) {
+        let mut last: i32 = if mask & 1 != 0 { 0 } else { -1 };
+        while j < events.len() {
+            let f = events[j];
+            if f.t > t || f.y != e.y || f.polarity != e.polarity || f.x < base {
+                break;
+            }
+            let d = (f.x - base) as i32;
+            if d >= 12 || d <= last {
+                break;
+            }
+            mask |= 1 << d;
+            last = d;
+            j += 1;
+        }
+        (mask, j)
     }
 
     /// Appends an external-trigger word at time `t` (µs).

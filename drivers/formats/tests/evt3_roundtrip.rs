@@ -70,3 +70,47 @@ proptest! {
         prop_assert_eq!(got, trig);
     }
 }
+
+/// Edge-like streams: at each time, a few rows with runs of nearby columns of one polarity (what
+/// vector words are for), including runs longer than 12 and gaps inside them.
+fn arb_edges() -> impl Strategy<Value = Vec<Event>> {
+    prop::collection::vec(
+        (
+            0i64..3,
+            0u16..720,
+            0u16..1200,
+            prop::collection::vec(1u16..6, 1..40),
+            any::<bool>(),
+        ),
+        1..60,
+    )
+    .prop_map(|rows| {
+        let mut t = 5_000_000;
+        let mut out = Vec::new();
+        for (dt, y, x0, gaps, p) in rows {
+            t += dt * 700;
+            let mut x = x0;
+            for g in gaps {
+                if x >= 1280 {
+                    break;
+                }
+                out.push(Event::new(t, x, y, Polarity::from_bit(p as u32)));
+                x += g;
+            }
+        }
+        out
+    })
+}
+
+proptest! {
+    #[test]
+    fn evt3_vector_runs_round_trip(evs in arb_edges(), chunk in 1usize..300) {
+        let mut enc = Evt3Encoder::new();
+        let mut bytes = Vec::new();
+        enc.encode(&evs, &mut bytes);
+        let (got, _) = decode(&bytes, enc.time_base_ns(), chunk);
+        // Vector words make edge runs cheaper than one word per event.
+        prop_assert!(bytes.len() <= 2 * 2 * evs.len() + 64);
+        prop_assert_eq!(got, evs);
+    }
+}

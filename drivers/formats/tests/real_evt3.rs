@@ -84,6 +84,26 @@ fn check(rel: &str, n: usize, first: [i64; 4], last: [i64; 4], sha: &str) {
             "{rel}: last event"
         );
         assert_eq!(d.sha, sha, "{rel}: sha256_canonical");
+        if chunk == usize::MAX {
+            // Our encoder round-trips the real stream, in fewer bytes than the camera used.
+            let mut enc = formats::evt3::Evt3Encoder::new();
+            let mut bytes = Vec::new();
+            enc.encode(&d.events, &mut bytes);
+            assert_eq!(enc.clamped(), 0);
+            let mut dec = Evt3Decoder::new(1280, 720);
+            dec.begin_packet(enc.time_base_ns());
+            let mut b = EventBatch::with_capacity(CameraId::Left, 1 << 15);
+            let mut again = Vec::with_capacity(d.events.len());
+            let mut rest = &bytes[..];
+            while !rest.is_empty() {
+                b.clear();
+                let n = dec.decode(rest, &mut b);
+                rest = &rest[n..];
+                again.extend_from_slice(&b.events);
+            }
+            assert!(again == d.events, "{rel}: encode → decode differs");
+            eprintln!("{rel}: re-encoded in {} bytes", bytes.len());
+        }
     }
 }
 

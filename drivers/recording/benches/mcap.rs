@@ -68,6 +68,53 @@ fn bench(c: &mut Criterion) {
         g.bench_function(format!("write evt3 ({name})"), |b| {
             b.iter(|| write(&path, &evs, comp))
         });
+        // Peer: the `mcap` crate alone writing as many messages of the same size (payload made
+        // once), i.e. the container, compression and disk without our encoding.
+        let messages = N.div_ceil(1 << 13);
+        let size = std::fs::metadata(&path)
+            .map(|m| m.len() as usize)
+            .unwrap_or(0)
+            / messages;
+        let payload: Vec<u8> = {
+            let mut enc = formats::evt3::Evt3Encoder::new();
+            let mut p = Vec::new();
+            enc.encode(&evs[..1 << 13], &mut p);
+            // Real EVT 3.0 bytes (so compression sees what it sees in our files), to length.
+            p.iter().copied().cycle().take(size).collect()
+        };
+        let peer = dir.join(format!("peer-{name}.mcap"));
+        g.bench_function(
+            format!("peer: mcap crate writing pre-encoded messages ({name})"),
+            |b| {
+                b.iter(|| {
+                    let file =
+                        std::io::BufWriter::new(std::fs::File::create(&peer).expect("create"));
+                    let compression = match comp {
+                        ChunkCompression::None => None,
+                        ChunkCompression::Lz4 => Some(mcap::Compression::Lz4),
+                        ChunkCompression::Zstd => Some(mcap::Compression::Zstd),
+                    };
+                    let mut w = mcap::WriteOptions::new()
+                        .compression(compression)
+                        .chunk_size(Some(1 << 20))
+                        .create(file)
+                        .expect("writer");
+                    let ch = w
+                        .add_channel(0, "/left/events", "cdr", &Default::default())
+                        .expect("channel");
+                    for k in 0..messages as u64 {
+                        let h = mcap::records::MessageHeader {
+                            channel_id: ch,
+                            sequence: k as u32,
+                            log_time: k,
+                            publish_time: k,
+                        };
+                        w.write_to_known_channel(&h, &payload).expect("write");
+                    }
+                    w.finish().expect("finish");
+                })
+            },
+        );
         g.bench_function(format!("read + decode evt3 ({name})"), |b| {
             b.iter(|| black_box(inspect(&path, false, |_| {}).expect("read").topics.len()))
         });
