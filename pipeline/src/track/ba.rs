@@ -301,7 +301,8 @@ impl PairBlock {
 #[inline(always)]
 fn passes_mask(c: &BaConfig, intr: &Intrinsics, r: [f64; 2], z: f64, px: [f64; 2]) -> bool {
     let m = c.bounds_margin_px;
-    (r[0] * r[0] + r[1] * r[1]).sqrt() < c.max_residual_px
+    // ‖r‖ < max as ‖r‖² < max² (no square root on the per-edge critical path).
+    r[0] * r[0] + r[1] * r[1] < c.max_residual_px * c.max_residual_px
         && z > c.min_depth_ratio
         && px[0] > -m
         && px[0] < 2.0 * intr.cx + m
@@ -560,6 +561,7 @@ impl BundleAdjuster {
             window.contains(&frame).then(|| frame - window.start)
         };
         let (mut cost, mut valid_t, mut valid_s) = (0.0, 0usize, 0usize);
+        let (inv_fx, inv_fy) = (1.0 / intr.fx, 1.0 / intr.fy);
 
         for e in problem.temporal {
             let (i, j) = (e.source_frame as usize, e.target_frame as usize);
@@ -581,8 +583,8 @@ impl BundleAdjuster {
             let patch = &patches[e.patch as usize];
             let d = patch.inv_depth;
             let xi = [
-                (patch.centre_px[0] - intr.cx) / intr.fx,
-                (patch.centre_px[1] - intr.cy) / intr.fy,
+                (patch.centre_px[0] - intr.cx) * inv_fx,
+                (patch.centre_px[1] - intr.cy) * inv_fy,
                 1.0,
             ];
             let (rot, t) = (&pair.rotation, pair.translation);
@@ -593,9 +595,10 @@ impl BundleAdjuster {
                 d,
             ];
             let z = point[2];
+            let inv_z = 1.0 / z;
             let px = [
-                intr.fx * point[0] / z + intr.cx,
-                intr.fy * point[1] / z + intr.cy,
+                intr.fx * point[0] * inv_z + intr.cx,
+                intr.fy * point[1] * inv_z + intr.cy,
             ];
             let r = [e.target_px[0] - px[0], e.target_px[1] - px[1]];
             if !passes_mask(&cfg, &intr, r, z, px) {
@@ -608,7 +611,7 @@ impl BundleAdjuster {
             if !gated_in && cfg.gate == JacobianGate::WholeRow {
                 continue;
             }
-            let g = if gated_in { 1.0 / z } else { 0.0 };
+            let g = if gated_in { inv_z } else { 0.0 };
             let (jj, jz) = point_jacobians(&intr, &point, &t, g);
 
             self.depth_hessian[col] += w[0] * jz[0] * jz[0] + w[1] * jz[1] * jz[1];
@@ -623,7 +626,8 @@ impl BundleAdjuster {
                 e_j[c] = a0 * jj[0][c] + a1 * jj[1][c];
                 pair.gradient[c] += b0 * jj[0][c] + b1 * jj[1][c];
                 let (wj0, wj1) = (w[0] * jj[0][c], w[1] * jj[1][c]);
-                for c2 in c..6 {
+                // The full block (not a triangle): 6-wide rows vectorise, a triangle does not.
+                for c2 in 0..6 {
                     pair.hessian[c][c2] += wj0 * jj[0][c2] + wj1 * jj[1][c2];
                 }
             }
@@ -650,12 +654,6 @@ impl BundleAdjuster {
             let (slot_i, slot_j) = (slot(i), slot(j));
             if slot_i.is_none() && slot_j.is_none() {
                 continue;
-            }
-            let pair = &mut self.pairs[p];
-            for c in 0..6 {
-                for c2 in 0..c {
-                    pair.hessian[c][c2] = pair.hessian[c2][c];
-                }
             }
             let pair = &self.pairs[p];
             let (h, g) = (&pair.hessian, &pair.gradient);
