@@ -76,8 +76,8 @@ pub struct StereoEdge {
 pub struct PatchState {
     /// Centre pixel `(x, y)` on its source frame (¼-res px); fixed during BA.
     pub centre_px: [f64; 2],
-    /// Inverse depth (1/m) on its source frame; optimised. The tracker writes it back to all 9
-    /// pixels of the patch.
+    /// Inverse depth (1/m) on its source frame; optimised. The reference reads pixel (0, 0)'s
+    /// depth (all 9 pixels share it) and writes the result back to all 9; so does the tracker.
     pub inv_depth: f64,
 }
 
@@ -1273,5 +1273,39 @@ mod tests {
             .solve(&p.problem(), &mut before.0.clone(), &mut before.1.clone())
             .unwrap();
         assert_eq!(report.outcome, BaOutcome::Solved);
+    }
+
+    #[test]
+    fn non_finite_weights_are_an_outcome_not_a_panic() {
+        let mut p = SyntheticProblem::generate(&SyntheticConfig::dsec(101));
+        let victim = p
+            .temporal
+            .iter()
+            .position(|e| {
+                e.source_frame != e.target_frame
+                    && e.target_frame as usize == p.optimised_poses.end - 1
+            })
+            .unwrap();
+        p.temporal[victim].weight = [f64::INFINITY, 1.0];
+        let (mut poses, mut patches) = p.perturbed_state(3, 0.01, 0.01, 0.1);
+        let before = (poses.clone(), patches.clone());
+        let report = BundleAdjuster::new(config(2))
+            .solve(&p.problem(), &mut poses, &mut patches)
+            .unwrap();
+        assert!(
+            matches!(
+                report.outcome,
+                BaOutcome::NonFinite { iteration: 0 }
+                    | BaOutcome::CholeskyFailed { iteration: 0, .. }
+            ),
+            "{report:?}"
+        );
+        assert_eq!((poses, patches), before);
+    }
+
+    #[test]
+    fn the_solver_can_move_to_the_tracker_thread() {
+        fn assert_send<T: Send>() {}
+        assert_send::<BundleAdjuster>();
     }
 }
