@@ -1,8 +1,8 @@
 //! Prophesee EVT 2.0: 32-bit little-endian words (spec drivers-prophesee.md §5.1).
 //!
-//! Word layout: type in bits 31..28; CD_OFF (0x0) / CD_ON (0x1) carry t[5:0] in 27..22, x in
-//! 21..11 and y in 10..0; EVT_TIME_HIGH (0x8) carries t[33:6] in 27..0; EXT_TRIGGER (0xA) carries
-//! t[5:0] in 27..22, the channel in 12..8 and the edge in bit 0. Everything else (OTHERS 0xE and
+//! Word layout: type in bits 31..28; CD_OFF (0x0) / CD_ON (0x1) carry `t[5:0]` in 27..22, x in
+//! 21..11 and y in 10..0; EVT_TIME_HIGH (0x8) carries `t[33:6]` in 27..0; EXT_TRIGGER (0xA) carries
+//! `t[5:0]` in 27..22, the channel in 12..8 and the edge in bit 0. Everything else (OTHERS 0xE and
 //! its CONTINUED 0xF words, IMU 0xD, the never-generated 0xB/0xC) is skipped: those words are
 //! single 32-bit units, so skipping them needs no state.
 //!

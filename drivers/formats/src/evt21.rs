@@ -1,7 +1,7 @@
 //! Prophesee EVT 2.1: 64-bit vectorised words (spec drivers-prophesee.md §5.2).
 //!
-//! Each word is a 32-bit head laid out like an EVT 2.0 word (type in 31..28, t[5:0] in 27..22,
-//! x in 21..11, y in 10..0; TIME_HIGH t[33:6] in 27..0; EXT_TRIGGER channel in 12..8, edge in
+//! Each word is a 32-bit head laid out like an EVT 2.0 word (type in 31..28, `t[5:0]` in 27..22,
+//! x in 21..11, y in 10..0; TIME_HIGH `t[33:6]` in 27..0; EXT_TRIGGER channel in 12..8, edge in
 //! bit 0; OTHERS subtype in 15..0) plus a 32-bit tail: for CD words a validity mask of the 32
 //! pixels from x on, for OTHERS a payload. The two byte orders differ only in where the halves
 //! sit: `little` is one little-endian u64 (tail in bytes 0..4, head in 4..8), `legacy` (what

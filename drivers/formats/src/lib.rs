@@ -4,6 +4,10 @@
 //! Every decoder keeps its state across arbitrary chunk boundaries (a USB transfer or a ROS
 //! message may end in the middle of a word or a vector group), never panics on corrupt input,
 //! counts what it had to skip, and drops data before its first time reference.
+//!
+//! Prophesee: [`evt3`] (EVT 3.0), [`evt2`] (EVT 2.0, with an encoder), [`evt21`] (EVT 2.1, both
+//! byte orders) and [`raw`] (the `.raw` file header, which says which of them follows).
+//! iniVation: [`libcaer`].
 #![warn(missing_docs)]
 
 pub mod digest;
@@ -117,7 +121,8 @@ pub trait Decoder: Send {
 }
 
 /// A decoder for `encoding`, for a sensor of `width × height` pixels (events outside it are
-/// counted as errors and dropped).
+/// counted as errors and dropped). EVT 2.1 gets the plain little-endian byte order; use
+/// [`evt21::Evt21Decoder::new`] (or [`raw::RawHeader::decoder`]) to pick `legacy`.
 pub fn decoder_for(
     encoding: Encoding,
     width: u16,
@@ -147,4 +152,40 @@ pub fn decoder_for_name(
     let enc =
         Encoding::parse(name).ok_or_else(|| DecoderError::UnknownEncoding(name.to_string()))?;
     decoder_for(enc, width, height)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use events::{CameraId, Event, Polarity};
+
+    fn decode(name: &str, bytes: &[u8]) -> Vec<Event> {
+        let mut d = decoder_for_name(name, 1280, 720).expect("registered");
+        let mut b = EventBatch::with_capacity(CameraId::Left, 64);
+        assert_eq!(d.decode(bytes, &mut b), bytes.len());
+        b.events
+    }
+
+    #[test]
+    fn prophesee_encodings_are_registered() {
+        let evt2 = [
+            0x23, 0x01, 0x00, 0x80, 0xC8, 0x20, 0x43, 0x11, // TIME_HIGH, CD ON (100, 200)
+        ];
+        assert_eq!(
+            decode("evt2", &evt2),
+            vec![Event::new(18_629, 100, 200, Polarity::On)]
+        );
+        let evt21_plain = [
+            0x00, 0x00, 0x00, 0x00, 0x23, 0x01, 0x00, 0x80, 0x03, 0x00, 0x00, 0x80, 0x0A, 0x00,
+            0x41, 0x11,
+        ];
+        assert_eq!(decode("EVT21", &evt21_plain).len(), 3);
+        for e in Encoding::ALL {
+            let known = matches!(
+                e,
+                Encoding::Evt3 | Encoding::Evt2 | Encoding::Evt21 | Encoding::Libcaer
+            );
+            assert_eq!(decoder_for(e, 0, 0).is_ok(), known, "{e:?}");
+        }
+    }
 }
