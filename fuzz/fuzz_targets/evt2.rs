@@ -4,7 +4,9 @@ use events::{CameraId, EventBatch};
 use formats::{Decoder, evt2::Evt2Decoder};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
-    let Some((&split, rest)) = data.split_first() else { return };
+    let Some((&split, rest)) = data.split_first() else {
+        return;
+    };
     let mut d = Evt2Decoder::new(640, 480);
     d.begin_packet((split as u64) << 50);
     let mut b = EventBatch::with_capacity(CameraId::Left, 1 + (split as usize & 0x3F));

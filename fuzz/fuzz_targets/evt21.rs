@@ -7,8 +7,14 @@ use formats::{
 };
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
-    let Some((&split, rest)) = data.split_first() else { return };
-    let order = if split & 1 == 1 { Evt21Endianness::Legacy } else { Evt21Endianness::Little };
+    let Some((&split, rest)) = data.split_first() else {
+        return;
+    };
+    let order = if split & 1 == 1 {
+        Evt21Endianness::Legacy
+    } else {
+        Evt21Endianness::Little
+    };
     let mut d = Evt21Decoder::new(1280, 720, order);
     d.begin_packet((split as u64) << 50);
     let mut b = EventBatch::with_capacity(CameraId::Left, 32 + (split as usize >> 2));
