@@ -195,8 +195,14 @@ fn split_lines(bytes: &[u8]) -> Result<Lines, RawHeaderError> {
     let mut fields = Vec::new();
     let mut pos = 0;
     let mut line_no = 0;
-    // OpenEB's readers look at the first byte only; a lone `%` at the very end is a cut line.
+    // A header line starts with `% ` (spec §7: parsing stops at the first line that does not);
+    // a lone `%` at the very end is a cut line.
     while bytes.get(pos) == Some(&b'%') {
+        match bytes.get(pos + 1) {
+            None => return Err(RawHeaderError::Truncated { offset: pos }),
+            Some(b' ') => {}
+            Some(_) => break,
+        }
         line_no += 1;
         let Some(len) = bytes[pos..].iter().position(|&b| b == b'\n') else {
             return Err(RawHeaderError::Truncated { offset: pos });
@@ -205,12 +211,7 @@ fn split_lines(bytes: &[u8]) -> Result<Lines, RawHeaderError> {
         let next = pos + len + 1;
         let text = String::from_utf8_lossy(raw);
         let text = text.strip_suffix('\r').unwrap_or(&text);
-        let Some(body) = text.strip_prefix("% ") else {
-            return Err(RawHeaderError::BadLine {
-                line: line_no,
-                text: text.to_string(),
-            });
-        };
+        let body = text.get(2..).unwrap_or_default();
         if body.trim_end() == "end" {
             return Ok(Lines {
                 fields,
@@ -400,9 +401,12 @@ mod tests {
             Err(RawHeaderError::BadValue { .. })
         ));
         assert!(matches!(
-            parse_header(b"%format EVT3\n"),
-            Err(RawHeaderError::BadLine { line: 1, .. })
+            parse_header(b"% format EVT3\n%  EVT3\n"),
+            Err(RawHeaderError::BadLine { line: 2, .. })
         ));
+        // A line that does not start with `% ` is payload, not header.
+        let h = parse_header(b"% evt 3.0\n%\x00\x81\n").unwrap();
+        assert_eq!(h.payload_offset, 10);
         assert!(matches!(
             parse_header(b"% format EVT3;width=1280\n% end\n"),
             Err(RawHeaderError::BadValue { .. })
