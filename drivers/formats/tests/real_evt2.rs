@@ -25,6 +25,21 @@ fn shared_root() -> Option<PathBuf> {
     }
 }
 
+/// A boxed decoder (as `decoder_for` and `RawHeader::decoder` give) where `impl Decoder` is wanted.
+struct Boxed(Box<dyn Decoder>);
+
+impl Decoder for Boxed {
+    fn begin_packet(&mut self, t: u64) {
+        self.0.begin_packet(t)
+    }
+    fn decode(&mut self, b: &[u8], o: &mut EventBatch) -> usize {
+        self.0.decode(b, o)
+    }
+    fn errors(&self) -> u64 {
+        self.0.errors()
+    }
+}
+
 struct Decoded {
     events: Vec<Event>,
     sha: String,
@@ -99,18 +114,6 @@ fn check(rel: &str, n: usize, first: [i64; 4], last: [i64; 4], sha: &str) {
         assert_eq!(head, head1000(&root, rel), "{rel}: first 1000 events");
     }
     let boxed = header.decoder().expect("EVT2 decoder");
-    struct Boxed(Box<dyn Decoder>);
-    impl Decoder for Boxed {
-        fn begin_packet(&mut self, t: u64) {
-            self.0.begin_packet(t)
-        }
-        fn decode(&mut self, b: &[u8], o: &mut EventBatch) -> usize {
-            self.0.decode(b, o)
-        }
-        fn errors(&self) -> u64 {
-            self.0.errors()
-        }
-    }
     assert_eq!(
         decode(data, Boxed(boxed), 65_536).sha,
         sha,
@@ -171,28 +174,44 @@ fn every_real_raw_header_parses() {
     let mut files = Vec::new();
     raw_files(&root, &mut files);
     files.sort();
-    let want: &[(&str, Encoding, (u16, u16), bool)] = &[
+    // (file, encoding, geometry, `% end` present, CD events in decoded_summaries.json)
+    type Want = (&'static str, Encoding, (u16, u16), bool, usize);
+    let want: &[Want] = &[
         (
             "expelliarmus/evt2_sample.raw",
             Encoding::Evt2,
             (640, 480),
             false,
+            539_481,
         ),
         (
             "expelliarmus/evt3_sample.raw",
             Encoding::Evt3,
             (1280, 720),
             false,
+            219_596,
         ),
-        ("faery-0.7.1/evt2.raw", Encoding::Evt2, (640, 480), false),
-        ("faery-0.7.1/evt3.raw", Encoding::Evt3, (1280, 720), false),
+        (
+            "faery-0.7.1/evt2.raw",
+            Encoding::Evt2,
+            (640, 480),
+            false,
+            521_252,
+        ),
+        (
+            "faery-0.7.1/evt3.raw",
+            Encoding::Evt3,
+            (1280, 720),
+            false,
+            1_218_618,
+        ),
     ];
     assert_eq!(
         files.len(),
         want.len(),
         "the .raw files in shared data: {files:?}"
     );
-    for (rel, enc, geometry, end) in want {
+    for (rel, enc, geometry, end, n_events) in want {
         let bytes = std::fs::read(root.join(rel)).expect("readable file");
         let h: RawHeader = parse_header(&bytes).unwrap_or_else(|e| panic!("{rel}: {e}"));
         assert_eq!(h.encoding, *enc, "{rel}");
@@ -200,6 +219,13 @@ fn every_real_raw_header_parses() {
         assert_eq!(h.has_end_marker, *end, "{rel}");
         assert_eq!(h.payload_offset, standalone_payload_offset(&bytes), "{rel}");
         assert!(h.get("serial_number").is_some(), "{rel}");
+        // The decoder the header picks decodes the reference's event count, none out of sensor.
+        let d = decode(
+            &bytes[h.payload_offset..],
+            Boxed(h.decoder().expect("decoder")),
+            1 << 16,
+        );
+        assert_eq!((d.events.len(), d.errors), (*n_events, 0), "{rel}");
         // A header cut anywhere is an error, never a panic or a wrong offset.
         for n in 0..h.payload_offset {
             if let Ok(cut) = parse_header(&bytes[..n]) {
