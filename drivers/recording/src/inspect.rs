@@ -85,7 +85,95 @@ pub fn inspect(
     progress: impl FnMut(u64),
 ) -> Result<RecordingSummary, ReadError> {
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
+    if crate::rawfile::is_raw(path) {
+        return inspect_raw(path, bytes, digest, progress);
+    }
     inspect_scanner(Scanner::open(path)?, bytes, digest, progress)
+}
+
+/// [`inspect`] for a Prophesee RAW file: one camera, topic `raw`; the header's fields go into
+/// the `raw_header` metadata entry.
+fn inspect_raw(
+    path: &Path,
+    bytes: u64,
+    digest: bool,
+    mut progress: impl FnMut(u64),
+) -> Result<RecordingSummary, ReadError> {
+    use std::io::Read;
+    let corrupt = |reason: String| ReadError::Corrupt {
+        path: path.to_path_buf(),
+        offset: 0,
+        reason,
+    };
+    let info = crate::rawfile::probe(path).map_err(|e| corrupt(e.to_string()))?;
+    let mut dec = info.decoder().map_err(|e| corrupt(e.to_string()))?;
+    let io = |source| ReadError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let mut file = std::fs::File::open(path).map_err(io)?;
+    let mut skip = vec![0u8; info.header.payload_offset];
+    file.read_exact(&mut skip).map_err(io)?;
+    let mut s = TopicSummary {
+        topic: crate::rawfile::RawInfo::TOPIC.to_string(),
+        type_name: "prophesee/raw".to_string(),
+        messages: 0,
+        encoding: Some(info.header.encoding.name().to_string()),
+        width: info.size.0 as u32,
+        height: info.size.1 as u32,
+        ..TopicSummary::default()
+    };
+    let mut hasher = digest.then(Sha256::new);
+    let mut batch = EventBatch::with_capacity(CameraId::Left, 1 << 16);
+    let mut buf = vec![0u8; 1 << 20];
+    let (mut last_t, mut read) = (i64::MIN, info.header.payload_offset as u64);
+    loop {
+        let n = file.read(&mut buf).map_err(io)?;
+        if n == 0 {
+            break;
+        }
+        read += n as u64;
+        let mut rest = &buf[..n];
+        while !rest.is_empty() {
+            batch.clear();
+            let k = dec.decode(rest, &mut batch);
+            rest = &rest[k..];
+            s.events += batch.events.len() as u64;
+            s.triggers += batch.triggers.len() as u64;
+            for e in &batch.events {
+                if e.t < last_t {
+                    s.out_of_order += 1;
+                }
+                last_t = last_t.max(e.t);
+                s.events_on += e.polarity.bit() as u64;
+                if let Some(h) = hasher.as_mut() {
+                    h.update(canonical_record(e));
+                }
+            }
+            if let (Some(f), Some(l)) = (batch.events.first(), batch.events.last()) {
+                s.t_start_us.get_or_insert(f.t);
+                s.t_end_us = Some(s.t_end_us.map_or(l.t, |t: i64| t.max(l.t)));
+            }
+        }
+        progress(read);
+    }
+    s.decode_errors = dec.errors();
+    s.sha256_canonical = hasher.map(|h| h.finalize().iter().map(|b| format!("{b:02x}")).collect());
+    let mut metadata = BTreeMap::new();
+    let mut fields: BTreeMap<String, String> = info.header.fields.iter().cloned().collect();
+    if info.size_inferred {
+        fields.insert(
+            "sdevo.geometry_inferred".to_string(),
+            format!("{}x{}", info.size.0, info.size.1),
+        );
+    }
+    metadata.insert("raw_header".to_string(), fields);
+    Ok(RecordingSummary {
+        topics: vec![s],
+        metadata,
+        truncated: None,
+        bytes,
+    })
 }
 
 /// [`inspect`] over an open scanner of a stream of `bytes` bytes (0 if unknown).

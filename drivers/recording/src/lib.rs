@@ -5,6 +5,7 @@
 pub mod cdr;
 pub mod inspect;
 pub mod packets;
+pub mod rawfile;
 pub mod read;
 pub mod replay;
 pub mod ros2;

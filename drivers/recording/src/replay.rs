@@ -48,6 +48,8 @@ pub struct ReplayConfig {
 struct Plan {
     id: CameraId,
     path: PathBuf,
+    /// Set for a Prophesee RAW file (one camera, no topics).
+    raw: Option<crate::rawfile::RawInfo>,
     topic: TopicInfo,
     encoding: String,
     width: u16,
@@ -353,6 +355,23 @@ fn camera_info(
     plan: &Plan,
     meta: Option<&std::collections::BTreeMap<String, String>>,
 ) -> CameraInfo {
+    if let Some(raw) = &plan.raw {
+        let field = |k: &str| raw.header.get(k).unwrap_or("").to_string();
+        let model = [field("sensor_name"), field("plugin_name")]
+            .into_iter()
+            .find(|s| !s.is_empty())
+            .unwrap_or_default();
+        return CameraInfo {
+            id,
+            vendor: Vendor::Prophesee,
+            model,
+            serial: field("serial_number"),
+            width: plan.width,
+            height: plan.height,
+            sync_role: SyncRole::Unknown,
+            origin: plan.path.display().to_string(),
+        };
+    }
     let get = |k: &str| {
         meta.and_then(|m| m.get(&format!("camera.{}.{k}", id.name())))
             .cloned()
@@ -396,6 +415,41 @@ impl EventSource for ReplaySource {
         let mut plans = Vec::new();
         let mut first_head: Option<Head> = None;
         for (k, path) in paths.iter().enumerate() {
+            if crate::rawfile::is_raw(path) {
+                let info = crate::rawfile::probe(path)?;
+                let Some(first_us) = info.first_us else {
+                    return Err(format_err(
+                        path,
+                        "payload",
+                        "no events in the first megabyte after the header",
+                    ));
+                };
+                let id = if k == 0 {
+                    CameraId::Left
+                } else {
+                    CameraId::Right
+                };
+                let topic = TopicInfo {
+                    topic: crate::rawfile::RawInfo::TOPIC.to_string(),
+                    type_name: "prophesee/raw".to_string(),
+                    schema_encoding: String::new(),
+                    schema: String::new(),
+                    serialization: crate::read::Serialization::Other,
+                };
+                let (width, height) = info.size;
+                let encoding = info.header.encoding.name().to_string();
+                plans.push(Plan {
+                    id,
+                    path: path.clone(),
+                    raw: Some(info),
+                    topic,
+                    encoding,
+                    width,
+                    height,
+                    first_us,
+                });
+                continue;
+            }
             let (head, end) = scan_head(path)?;
             if let Some(e) = end
                 && !matches!(e, ReadError::Truncated { .. })
@@ -452,6 +506,7 @@ impl EventSource for ReplaySource {
                 plans.push(Plan {
                     id,
                     path: path.clone(),
+                    raw: None,
                     topic: topic.clone(),
                     encoding,
                     width,
@@ -507,6 +562,23 @@ impl EventSource for ReplaySource {
         self.stop.store(false, Ordering::Relaxed);
         let mut streams: Vec<Box<dyn CameraStream>> = Vec::new();
         for plan in &self.plans {
+            let start_us = plan
+                .first_us
+                .saturating_add(self.config.start_offset_us.max(0));
+            let end_us = self.config.duration_us.map(|d| start_us.saturating_add(d));
+            if let Some(raw) = &plan.raw {
+                let health = self.health[plan.id.index()].clone();
+                let s = crate::rawfile::RawStream::open(
+                    plan.id,
+                    &plan.path,
+                    raw,
+                    (start_us, end_us),
+                    health,
+                    self.stop.clone(),
+                )?;
+                streams.push(Box::new(s));
+                continue;
+            }
             let scanner = Scanner::open(&plan.path).map_err(read_err)?;
             let decoder =
                 PacketDecoder::new(&plan.encoding, plan.width, plan.height).map_err(|e| {
@@ -516,9 +588,6 @@ impl EventSource for ReplaySource {
                         e.to_string(),
                     )
                 })?;
-            let start_us = plan
-                .first_us
-                .saturating_add(self.config.start_offset_us.max(0));
             streams.push(Box::new(ReplayStream {
                 id: plan.id,
                 scanner,
@@ -527,7 +596,7 @@ impl EventSource for ReplaySource {
                 pending: Vec::with_capacity(1 << 17),
                 pending_pos: 0,
                 start_us,
-                end_us: self.config.duration_us.map(|d| start_us.saturating_add(d)),
+                end_us,
                 health: self.health[plan.id.index()].clone(),
                 stop: self.stop.clone(),
                 warnings: self.warnings.clone(),
@@ -571,46 +640,41 @@ struct ReplayStream {
     messages: u64,
 }
 
+/// Applies a replay's start and end times to a freshly filled batch; returns `true` when the
+/// end time was reached (the stream is over). Allocation-free.
+pub(crate) fn clip(batch: &mut EventBatch, start_us: i64, end_us: Option<i64>) -> bool {
+    if batch.events.first().is_some_and(|e| e.t < start_us) {
+        batch.events.retain(|e| e.t >= start_us);
+        batch.triggers.retain(|t| t.t >= start_us);
+    }
+    if let Some(end) = end_us
+        && batch.watermark.0 >= end
+    {
+        batch.events.retain(|e| e.t < end);
+        batch.triggers.retain(|t| t.t < end);
+        return true;
+    }
+    false
+}
+
 /// A batch is handed on once it holds this many events or spans this much sensor time.
 const MIN_FILL: usize = 4096;
 const MAX_SPAN_US: i64 = 5_000;
 
 impl ReplayStream {
-    /// Applies start/end; returns `true` when the end time was reached.
-    fn clip(&self, batch: &mut EventBatch, from: usize) -> bool {
-        if batch.events[from..]
-            .first()
-            .is_some_and(|e| e.t < self.start_us)
-        {
-            let start = self.start_us;
-            let tail: Vec<_> = batch
-                .events
-                .drain(from..)
-                .filter(|e| e.t >= start)
-                .collect();
-            batch.events.extend(tail);
-            batch.triggers.retain(|t| t.t >= start);
-        }
-        if let Some(end) = self.end_us
-            && batch.watermark.0 >= end
-        {
-            batch.events.retain(|e| e.t < end);
-            batch.triggers.retain(|t| t.t < end);
-            return true;
-        }
-        false
+    fn clip(&self, batch: &mut EventBatch) -> bool {
+        clip(batch, self.start_us, self.end_us)
     }
 
     fn decode_pending(&mut self, batch: &mut EventBatch) -> bool {
         let before_err = self.decoder.errors();
-        let from = batch.events.len();
         let n = self
             .decoder
             .decode(&self.pending[self.pending_pos..], batch);
         self.pending_pos += n;
         self.health
             .add_decode_errors(self.decoder.errors() - before_err);
-        self.clip(batch, from)
+        self.clip(batch)
     }
 }
 

@@ -111,3 +111,57 @@ fn rosbag2_mcap_with_ros2idl_schema_is_read() {
     .expect_err("no decoder");
     assert!(e.to_string().contains("libcaer_cmp"), "{e}");
 }
+
+#[test]
+fn prophesee_raw_files_match_the_reference_through_info_and_replay() {
+    for (rel, n, sha) in [
+        (
+            "faery-0.7.1/evt3.raw",
+            1_218_618u64,
+            "b546bc71c0f58734231038eb0504e3a4fa3b41b8404b4f8943a36fb6a62023fa",
+        ),
+        (
+            "faery-0.7.1/evt2.raw",
+            521_252,
+            "58773c06cd3098d13e0f2781e1134449d2f01ed498d4975aabc2c4e5ec81d44b",
+        ),
+        (
+            "expelliarmus/evt2_sample.raw",
+            539_481,
+            "287b2e8dc0ad960d233d0fc63ef5fe9bb900e55960a816fefff0a55153756309",
+        ),
+        (
+            "expelliarmus/evt3_sample.raw",
+            219_596,
+            "9bba5ca48301878102200069a89413a3240eaae3ff599d217f1c1a84d13fe7ba",
+        ),
+    ] {
+        let Some(p) = shared(rel) else { return };
+        let s = inspect(&p, true, |_| {}).expect("readable RAW file");
+        let t = &s.topics[0];
+        assert_eq!((t.events, t.decode_errors), (n, 0), "{rel}");
+        assert_eq!(t.sha256_canonical.as_deref(), Some(sha), "{rel}");
+        let mut src = ReplaySource::new(ReplayConfig {
+            paths: vec![p],
+            ..ReplayConfig::default()
+        });
+        let info = src.open().expect("open").clone();
+        assert_eq!(
+            (info.cameras[0].width as u32, info.cameras[0].height as u32),
+            (t.width, t.height),
+            "{rel}"
+        );
+        let mut streams = src.start().expect("start");
+        let mut b = EventBatch::with_capacity(CameraId::Left, 1 << 14);
+        let mut got = 0u64;
+        loop {
+            let st = streams[0].next_batch(&mut b).expect("batch");
+            assert!(b.events.len() <= b.capacity());
+            got += b.events.len() as u64;
+            if st == StreamStatus::End {
+                break;
+            }
+        }
+        assert_eq!(got, n, "{rel}: replay");
+    }
+}
