@@ -85,14 +85,14 @@ pub fn inspect(
     progress: impl FnMut(u64),
 ) -> Result<RecordingSummary, ReadError> {
     let bytes = std::fs::metadata(path).map(|m| m.len()).unwrap_or(0);
-    if crate::rawfile::is_raw(path) {
+    if crate::rawfile::is_stream_file(path) {
         return inspect_raw(path, bytes, digest, progress);
     }
     inspect_scanner(Scanner::open(path)?, bytes, digest, progress)
 }
 
-/// [`inspect`] for a Prophesee RAW file: one camera, topic `raw`; the header's fields go into
-/// the `raw_header` metadata entry.
+/// [`inspect`] for a Prophesee RAW or ECD text file: one camera, topic `raw`; a RAW header's
+/// fields go into the `raw_header` metadata entry.
 fn inspect_raw(
     path: &Path,
     bytes: u64,
@@ -112,13 +112,18 @@ fn inspect_raw(
         source,
     };
     let mut file = std::fs::File::open(path).map_err(io)?;
-    let mut skip = vec![0u8; info.header.payload_offset];
+    let mut skip = vec![0u8; info.payload_offset];
     file.read_exact(&mut skip).map_err(io)?;
     let mut s = TopicSummary {
         topic: crate::rawfile::RawInfo::TOPIC.to_string(),
-        type_name: "prophesee/raw".to_string(),
+        type_name: if info.header.is_some() {
+            "prophesee/raw"
+        } else {
+            "ecd/text"
+        }
+        .to_string(),
         messages: 0,
-        encoding: Some(info.header.encoding.name().to_string()),
+        encoding: Some(info.encoding_name().to_string()),
         width: info.size.0 as u32,
         height: info.size.1 as u32,
         ..TopicSummary::default()
@@ -126,7 +131,7 @@ fn inspect_raw(
     let mut hasher = digest.then(Sha256::new);
     let mut batch = EventBatch::with_capacity(CameraId::Left, 1 << 16);
     let mut buf = vec![0u8; 1 << 20];
-    let (mut last_t, mut read) = (i64::MIN, info.header.payload_offset as u64);
+    let (mut last_t, mut read) = (i64::MIN, info.payload_offset as u64);
     loop {
         let n = file.read(&mut buf).map_err(io)?;
         if n == 0 {
@@ -160,7 +165,7 @@ fn inspect_raw(
     s.decode_errors = dec.errors();
     s.sha256_canonical = hasher.map(|h| h.finalize().iter().map(|b| format!("{b:02x}")).collect());
     let mut metadata = BTreeMap::new();
-    let mut fields: BTreeMap<String, String> = info.header.fields.iter().cloned().collect();
+    let mut fields: BTreeMap<String, String> = info.fields().iter().cloned().collect();
     if info.size_inferred {
         fields.insert(
             "sdevo.geometry_inferred".to_string(),

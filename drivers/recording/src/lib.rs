@@ -3,6 +3,7 @@
 #![warn(missing_docs)]
 
 pub mod cdr;
+pub mod ecd;
 pub mod inspect;
 pub mod packets;
 pub mod rawfile;

@@ -1,7 +1,8 @@
-//! Prophesee RAW files (`.raw`: a `% key value` header, then the camera's words) as a replay
-//! source and for `sdevo info`. The header tells the encoding (EVT 2.0, 2.1, 3.0) and, usually,
-//! the geometry; a header without geometry (old Gen3 files) gets the smallest common sensor size
-//! that holds the events at the start of the file.
+//! Single-stream event files as a replay source and for `sdevo info`: Prophesee RAW (`.raw`: a
+//! `% key value` header, then the camera's words; the header tells the encoding, EVT 2.0, 2.1
+//! or 3.0, and usually the geometry) and the Event Camera Dataset's text (`t x y p` lines).
+//! A file without geometry (ECD text, old Gen3 RAW files) gets the smallest common sensor size
+//! that holds the events at its start.
 
 use std::fs::File;
 use std::io::Read;
@@ -25,13 +26,14 @@ const KNOWN_SENSORS: [(u16, u16); 6] = [
     (2048, 2048),
 ];
 
-/// Whether `path` starts like a RAW file (`% ` header line).
-pub fn is_raw(path: &Path) -> bool {
-    let mut head = [0u8; 2];
-    File::open(path)
-        .and_then(|mut f| f.read_exact(&mut head))
-        .is_ok()
-        && &head == b"% "
+/// Whether `path` is a RAW file (starts with a `% ` header line) or ECD text (its first line
+/// parses as `t x y p`).
+pub fn is_stream_file(path: &Path) -> bool {
+    let mut head = Vec::with_capacity(512);
+    let ok = File::open(path)
+        .and_then(|f| f.take(512).read_to_end(&mut head))
+        .is_ok();
+    ok && (head.starts_with(b"% ") || crate::ecd::looks_like_ecd(&head))
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> SourceError {
@@ -49,11 +51,13 @@ fn format_err(path: &Path, at: impl Into<String>, reason: impl Into<String>) -> 
     }
 }
 
-/// What the start of a RAW file says.
+/// What the start of a RAW or ECD text file says.
 #[derive(Clone, Debug)]
 pub struct RawInfo {
-    /// The parsed header.
-    pub header: RawHeader,
+    /// The parsed RAW header; `None` for ECD text.
+    pub header: Option<RawHeader>,
+    /// Byte offset of the first event.
+    pub payload_offset: usize,
     /// Sensor width and height (from the header, or inferred).
     pub size: (u16, u16),
     /// Whether `size` was inferred from the events rather than read from the header.
@@ -65,9 +69,34 @@ pub struct RawInfo {
 impl RawInfo {
     /// A decoder for the payload, sized to [`RawInfo::size`].
     pub fn decoder(&self) -> Result<Box<dyn Decoder>, formats::DecoderError> {
-        let mut header = self.header.clone();
-        header.geometry = Some(self.size);
-        header.decoder()
+        match &self.header {
+            Some(h) => {
+                let mut header = h.clone();
+                header.geometry = Some(self.size);
+                header.decoder()
+            }
+            None => Ok(Box::new(crate::ecd::EcdTextDecoder::new(
+                self.size.0,
+                self.size.1,
+            ))),
+        }
+    }
+
+    /// The payload encoding's name (`evt3`, `evt2`, `evt21`, or `ecd_text`).
+    pub fn encoding_name(&self) -> &'static str {
+        self.header
+            .as_ref()
+            .map_or("ecd_text", |h| h.encoding.name())
+    }
+
+    /// The header's `key value` fields (none for ECD text).
+    pub fn fields(&self) -> &[(String, String)] {
+        self.header.as_ref().map_or(&[], |h| &h.fields)
+    }
+
+    /// A field of the RAW header.
+    pub fn field(&self, key: &str) -> Option<&str> {
+        self.header.as_ref().and_then(|h| h.get(key))
     }
 
     /// The topic name used for the file's single camera.
@@ -82,12 +111,24 @@ pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
         .take(CHUNK as u64)
         .read_to_end(&mut head)
         .map_err(|e| io_err(path, e))?;
-    let header = parse_header(&head).map_err(|e| format_err(path, "header", e.to_string()))?;
-    let mut dec = header
-        .decoder()
-        .map_err(|e| format_err(path, "header", e.to_string()))?;
+    let (header, payload_offset, mut dec): (_, _, Box<dyn Decoder>) = if head.starts_with(b"% ") {
+        let header = parse_header(&head).map_err(|e| format_err(path, "header", e.to_string()))?;
+        let dec = header
+            .decoder()
+            .map_err(|e| format_err(path, "header", e.to_string()))?;
+        let offset = header.payload_offset;
+        (Some(header), offset, dec)
+    } else if crate::ecd::looks_like_ecd(&head) {
+        (None, 0, Box::new(crate::ecd::EcdTextDecoder::new(0, 0)))
+    } else {
+        return Err(format_err(
+            path,
+            "start",
+            "neither a Prophesee RAW header nor `t x y p` text",
+        ));
+    };
     let mut batch = EventBatch::with_capacity(CameraId::Left, 1 << 16);
-    let mut rest = &head[header.payload_offset.min(head.len())..];
+    let mut rest = &head[payload_offset.min(head.len())..];
     let (mut first, mut max_x, mut max_y) = (None, 0u16, 0u16);
     while !rest.is_empty() {
         batch.clear();
@@ -99,7 +140,7 @@ pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
             max_y = max_y.max(e.y);
         }
     }
-    let (size, size_inferred) = match header.geometry {
+    let (size, size_inferred) = match header.as_ref().and_then(|h| h.geometry) {
         Some(g) => (g, false),
         None => {
             let fit = KNOWN_SENSORS
@@ -114,6 +155,7 @@ pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
     };
     Ok(RawInfo {
         header,
+        payload_offset,
         size,
         size_inferred,
         first_us: first,
@@ -147,7 +189,7 @@ impl RawStream {
         stop: Arc<AtomicBool>,
     ) -> Result<RawStream, SourceError> {
         let mut file = File::open(path).map_err(|e| io_err(path, e))?;
-        let mut skip = vec![0u8; info.header.payload_offset];
+        let mut skip = vec![0u8; info.payload_offset];
         file.read_exact(&mut skip).map_err(|e| io_err(path, e))?;
         let decoder = info
             .decoder()

@@ -356,14 +356,18 @@ fn camera_info(
     meta: Option<&std::collections::BTreeMap<String, String>>,
 ) -> CameraInfo {
     if let Some(raw) = &plan.raw {
-        let field = |k: &str| raw.header.get(k).unwrap_or("").to_string();
+        let field = |k: &str| raw.field(k).unwrap_or("").to_string();
         let model = [field("sensor_name"), field("plugin_name")]
             .into_iter()
             .find(|s| !s.is_empty())
             .unwrap_or_default();
         return CameraInfo {
             id,
-            vendor: Vendor::Prophesee,
+            vendor: if raw.header.is_some() {
+                Vendor::Prophesee
+            } else {
+                Vendor::Unknown
+            },
             model,
             serial: field("serial_number"),
             width: plan.width,
@@ -415,7 +419,7 @@ impl EventSource for ReplaySource {
         let mut plans = Vec::new();
         let mut first_head: Option<Head> = None;
         for (k, path) in paths.iter().enumerate() {
-            if crate::rawfile::is_raw(path) {
+            if crate::rawfile::is_stream_file(path) {
                 let info = crate::rawfile::probe(path)?;
                 let Some(first_us) = info.first_us else {
                     return Err(format_err(
@@ -431,13 +435,18 @@ impl EventSource for ReplaySource {
                 };
                 let topic = TopicInfo {
                     topic: crate::rawfile::RawInfo::TOPIC.to_string(),
-                    type_name: "prophesee/raw".to_string(),
+                    type_name: if info.header.is_some() {
+                        "prophesee/raw"
+                    } else {
+                        "ecd/text"
+                    }
+                    .to_string(),
                     schema_encoding: String::new(),
                     schema: String::new(),
                     serialization: crate::read::Serialization::Other,
                 };
                 let (width, height) = info.size;
-                let encoding = info.header.encoding.name().to_string();
+                let encoding = info.encoding_name().to_string();
                 plans.push(Plan {
                     id,
                     path: path.clone(),

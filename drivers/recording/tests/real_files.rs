@@ -165,3 +165,36 @@ fn prophesee_raw_files_match_the_reference_through_info_and_replay() {
         assert_eq!(got, n, "{rel}: replay");
     }
 }
+
+#[test]
+fn ecd_text_events_replay_with_exact_times() {
+    let Some(p) = shared("Event_Camera_3D_Stereo_Project-slider_depth/events_chunk.txt") else {
+        return;
+    };
+    let s = inspect(&p, false, |_| {}).expect("readable text");
+    let t = &s.topics[0];
+    assert_eq!(t.encoding.as_deref(), Some("ecd_text"));
+    assert_eq!(
+        (t.events, t.events_on, t.decode_errors),
+        (50_000, 21_147, 0)
+    );
+    assert_eq!((t.t_start_us, t.t_end_us), (Some(3_811), Some(174_156)));
+    assert_eq!(
+        (t.width, t.height),
+        (240, 180),
+        "DAVIS240C size inferred from the events"
+    );
+    let mut src = ReplaySource::new(ReplayConfig {
+        paths: vec![p],
+        ..ReplayConfig::default()
+    });
+    src.open().expect("open");
+    let mut streams = src.start().expect("start");
+    let mut b = EventBatch::with_capacity(CameraId::Left, 1000);
+    let mut n = 0;
+    while streams[0].next_batch(&mut b).expect("batch") == StreamStatus::Batch {
+        n += b.events.len();
+    }
+    n += b.events.len();
+    assert_eq!(n, 50_000);
+}
