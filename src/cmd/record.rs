@@ -25,7 +25,7 @@ pub struct RecordArgs {
     #[command(flatten)]
     pub source: SourceArgs,
     /// Chunk compression: none, lz4 or zstd.
-    #[arg(long, default_value = "lz4")]
+    #[arg(long, default_value = "none")]
     pub compression: String,
     /// Pace to sensor time at this speed (0.25 to 8); default: as fast as possible.
     #[arg(long)]

@@ -58,7 +58,7 @@ pub struct SimulateArgs {
     #[arg(short, long, value_name = "OUT.mcap")]
     pub output: PathBuf,
     /// Chunk compression: none, lz4 or zstd.
-    #[arg(long, default_value = "lz4")]
+    #[arg(long, default_value = "none")]
     pub compression: String,
 }
 

@@ -306,7 +306,9 @@ impl Evt3Encoder {
             // Gather the run of events at this time, row and polarity with x within 12 of e.x
             // and increasing: a vector word needs at least three of them to pay off.
             let (mask, mut j) = Self::gather(events, i + 1, t, e, e.x, 1);
-            if mask.count_ones() >= 3 && e.x as u32 + 12 <= 0x7FF {
+            // Each gathered event set its own bit, so j − i counts them (cheaper than a popcount
+            // on the baseline x86-64 target).
+            if j - i >= 3 && e.x as u32 + 12 <= 0x7FF {
                 let pol = (e.polarity.bit() as u16) << 11;
                 Self::push(out, (ty::VECT_BASE_X << 12) | pol | (e.x & 0x7FF));
                 Self::push(out, (ty::VECT_12 << 12) | mask as u16);

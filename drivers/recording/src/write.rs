@@ -29,9 +29,10 @@ use crate::ros2::{
 /// Chunk compression.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
 pub enum ChunkCompression {
-    /// Uncompressed chunks.
+    /// Uncompressed chunks: the default. EVT 3.0 payloads shrink only ~11 % with LZ4 while
+    /// writing gets ~20 % slower (BENCHMARKS.md), and a live rig cannot wait for the disk.
     None,
-    /// LZ4 frames (fast; the default).
+    /// LZ4 frames.
     Lz4,
     /// Zstandard (smaller, slower).
     Zstd,
@@ -63,7 +64,7 @@ pub struct RecorderConfig {
 impl Default for RecorderConfig {
     fn default() -> Self {
         RecorderConfig {
-            compression: ChunkCompression::Lz4,
+            compression: ChunkCompression::None,
             chunk_size: 1 << 20,
             flush_every_us: 1_000_000,
         }
