@@ -1,5 +1,5 @@
 //! Writes a rendered frame and an event image of a simulated camera as PNG files, for looking at
-//! scenes: `cargo run --release -p sim --example snapshot -- room davis346 0.5 /tmp/out`.
+//! scenes: `cargo run --release -p sim --example snapshot -- room davis346 0.5 snapshots/`.
 
 use std::io::Write;
 
