@@ -145,8 +145,7 @@ impl Decoder for Evt2Decoder {
         // loops, which our own encoder removes (see [`Evt2Encoder::time_base_ns`]).
         if !self.started {
             self.started = true;
-            let us = (time_base_ns / 1000) as i64;
-            self.offset_us = us - us.rem_euclid(TIME_LOOP_US);
+            self.offset_us = crate::whole_loops_us(time_base_ns, TIME_LOOP_US);
         }
     }
 

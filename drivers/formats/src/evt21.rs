@@ -223,8 +223,7 @@ impl Decoder for Evt21Decoder {
         // As for EVT 2.0: only the first packet's whole 2^34-µs loops count.
         if !self.started {
             self.started = true;
-            let us = (time_base_ns / 1000) as i64;
-            self.offset_us = us - us.rem_euclid(TIME_LOOP_US);
+            self.offset_us = crate::whole_loops_us(time_base_ns, TIME_LOOP_US);
         }
     }
 

@@ -171,8 +171,7 @@ impl Decoder for Evt3Decoder {
         // recorder removed from the 24-bit time. metavision_driver writes 0.
         if !self.started {
             self.started = true;
-            let us = (time_base_ns / 1000) as i64;
-            self.offset_us = us - us.rem_euclid(TIME_LOOP_US);
+            self.offset_us = crate::whole_loops_us(time_base_ns, TIME_LOOP_US);
         }
     }
 

@@ -103,6 +103,13 @@ impl std::fmt::Display for DecoderError {
 
 impl std::error::Error for DecoderError {}
 
+/// The whole `loop_us` periods in a packet's `time_base` (ns), in µs: what our encoders remove
+/// from the camera's short counter and store there, so our decoders can restore absolute time.
+pub(crate) fn whole_loops_us(time_base_ns: u64, loop_us: i64) -> i64 {
+    let us = (time_base_ns / 1000) as i64;
+    us - us.rem_euclid(loop_us)
+}
+
 /// The seam every wire-format decoder fits: a sans-io state machine.
 pub trait Decoder: Send {
     /// Starts a new packet (a ROS message) whose producer stamped `time_base_ns`. Streaming
