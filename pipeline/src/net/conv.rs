@@ -165,9 +165,8 @@ impl Conv2d {
     fn direct(&self, input: &[f32], h: usize, w: usize, out: &mut [f32], ho: usize, wo: usize) {
         assert!(input.len() >= self.cin * h * w && out.len() >= self.cout * ho * wo);
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
-        {
-            // SAFETY: AVX2 and FMA are present (checked just above); the slice lengths were
+        if super::fastmath::simd() >= super::fastmath::Simd::Avx2 {
+            // SAFETY: AVX2 and FMA are present (`simd` checks the CPU); the slice lengths were
             // asserted above and the kernels index only inside them.
             unsafe {
                 match direct_lanes(self.cout) {
@@ -576,14 +575,7 @@ mod direct {
 }
 
 fn has_avx512() -> bool {
-    #[cfg(target_arch = "x86_64")]
-    {
-        std::arch::is_x86_feature_detected!("avx512f")
-    }
-    #[cfg(not(target_arch = "x86_64"))]
-    {
-        false
-    }
+    super::fastmath::simd() >= super::fastmath::Simd::Avx512
 }
 
 /// A raw output pointer shared by the row-parallel kernel calls (each writes disjoint rows).

@@ -173,15 +173,7 @@ struct Dot(bool);
 
 impl Dot {
     fn detect() -> Dot {
-        #[cfg(target_arch = "x86_64")]
-        {
-            Dot(std::arch::is_x86_feature_detected!("avx2")
-                && std::arch::is_x86_feature_detected!("fma"))
-        }
-        #[cfg(not(target_arch = "x86_64"))]
-        {
-            Dot(false)
-        }
+        Dot(super::fastmath::simd() >= super::fastmath::Simd::Avx2)
     }
     #[inline]
     fn dot(self, a: &[f32], b: &[f32]) -> f32 {

@@ -34,11 +34,52 @@ fn exp_avx2(xs: &mut [f32]) {
     exp_generic(xs)
 }
 
+/// The widest vector kernels the network may use: what the CPU offers, capped by the
+/// environment variable `SDEVO_SIMD` (`portable`, `avx2` or `avx512`), read once. The cap lets
+/// one machine test every kernel path (CI runs the parity tests with `SDEVO_SIMD=portable` and
+/// `avx2`); users never need it.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub(crate) enum Simd {
+    /// Plain Rust (any CPU, e.g. ARM Jetsons).
+    Portable,
+    /// AVX2 + FMA.
+    Avx2,
+    /// AVX-512F (and AVX2 + FMA).
+    Avx512,
+}
+
+pub(crate) fn simd() -> Simd {
+    static LEVEL: std::sync::OnceLock<Simd> = std::sync::OnceLock::new();
+    *LEVEL.get_or_init(|| {
+        #[cfg(target_arch = "x86_64")]
+        let cpu = if std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            Simd::Avx512
+        } else if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+        {
+            Simd::Avx2
+        } else {
+            Simd::Portable
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let cpu = Simd::Portable;
+        let cap = match std::env::var("SDEVO_SIMD").as_deref() {
+            Ok("portable") => Simd::Portable,
+            Ok("avx2") => Simd::Avx2,
+            _ => Simd::Avx512,
+        };
+        cpu.min(cap)
+    })
+}
+
 /// `x ← eˣ` over a slice.
 pub(crate) fn exp_inplace(xs: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: AVX2 and FMA are present (checked just above).
+    if simd() >= Simd::Avx2 {
+        // SAFETY: AVX2 and FMA are present (`simd` checks the CPU).
         return unsafe { exp_avx2(xs) };
     }
     exp_generic(xs)
