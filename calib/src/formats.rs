@@ -128,6 +128,16 @@ impl<'a> Doc<'a> {
 
     fn size(&self, node: &Node, key: &str) -> Result<u32> {
         let v = self.number(node, key)?;
+        self.pixels(v, key)
+    }
+
+    /// A `[width, height]` pair of pixel counts.
+    fn resolution(&self, node: &Node, key: &str) -> Result<(u32, u32)> {
+        let res = self.numbers_n(node, key, 2, "width height")?;
+        Ok((self.pixels(res[0], key)?, self.pixels(res[1], key)?))
+    }
+
+    fn pixels(&self, v: f64, key: &str) -> Result<u32> {
         if !((1.0..=65535.0).contains(&v) && v.fract() == 0.0) {
             return Err(self.bad(
                 key,
@@ -528,28 +538,10 @@ fn kalibr_camera(doc: &Doc, root: &Node, cam: &str) -> Result<CameraModel> {
         cy: k[3],
     };
     pinhole_check(doc.file, &key("intrinsics"), &pinhole)?;
-    let res = doc.numbers_n(
+    let size = doc.resolution(
         doc.req(node, cam, "resolution", "[width, height]")?,
         &key("resolution"),
-        2,
-        "width height",
     )?;
-    let size = (
-        doc.size(
-            &Node {
-                value: Value::Scalar(res[0].to_string()),
-                line: 0,
-            },
-            &key("resolution"),
-        )?,
-        doc.size(
-            &Node {
-                value: Value::Scalar(res[1].to_string()),
-                line: 0,
-            },
-            &key("resolution"),
-        )?,
-    );
     let dist = doc.string(
         doc.req(node, cam, "distortion_model", "radtan, equidistant or none")?,
         &key("distortion_model"),
@@ -647,28 +639,10 @@ fn parse_dsec(file: &str, root: &Node) -> Result<StereoRig> {
             cy: k[3],
         };
         pinhole_check(file, &key("camera_matrix"), &pinhole)?;
-        let res = doc.numbers_n(
+        let size = doc.resolution(
             doc.req(node, &key(""), "resolution", "[width, height]")?,
             &key("resolution"),
-            2,
-            "width height",
         )?;
-        let size = (
-            doc.size(
-                &Node {
-                    value: Value::Scalar(res[0].to_string()),
-                    line: 0,
-                },
-                &key("resolution"),
-            )?,
-            doc.size(
-                &Node {
-                    value: Value::Scalar(res[1].to_string()),
-                    line: 0,
-                },
-                &key("resolution"),
-            )?,
-        );
         let dist = doc.string(
             doc.req(node, &key(""), "distortion_model", "radtan")?,
             &key("distortion_model"),
@@ -705,27 +679,11 @@ fn parse_dsec(file: &str, root: &Node) -> Result<StereoRig> {
             cy: k[3],
         };
         pinhole_check(file, &key("camera_matrix"), &p)?;
-        let res = doc.numbers_n(
+        let size = doc.resolution(
             doc.req(node, &key(""), "resolution", "[width, height]")?,
             &key("resolution"),
-            2,
-            "width height",
         )?;
-        let w = doc.size(
-            &Node {
-                value: Value::Scalar(res[0].to_string()),
-                line: 0,
-            },
-            &key("resolution"),
-        )?;
-        let h = doc.size(
-            &Node {
-                value: Value::Scalar(res[1].to_string()),
-                line: 0,
-            },
-            &key("resolution"),
-        )?;
-        Ok((p, (w, h)))
+        Ok((p, size))
     };
     let (k0, size0) = rect_k("camRect0")?;
     let (k3, _) = rect_k("camRect3")?;
@@ -903,25 +861,10 @@ fn parse_sdevo(file: &str, root: &Node) -> Result<StereoRig> {
         .and_then(|n| n.as_str())
         .unwrap_or(file)
         .to_string();
-    let size = doc.numbers_n(
+    let rectified_size = doc.resolution(
         doc.req(root, "", "rectified_size", "[width, height]")?,
         "rectified_size",
-        2,
-        "width height",
     )?;
-    let sz = |v: f64, k: &str| {
-        doc.size(
-            &Node {
-                value: Value::Scalar(v.to_string()),
-                line: 0,
-            },
-            k,
-        )
-    };
-    let rectified_size = (
-        sz(size[0], "rectified_size")?,
-        sz(size[1], "rectified_size")?,
-    );
     let source = match doc
         .string(
             doc.req(root, "", "rectification", "file or bouguet")?,
@@ -942,16 +885,10 @@ fn parse_sdevo(file: &str, root: &Node) -> Result<StereoRig> {
             doc.req(node, side, "distortion_model", "plumb_bob or equidistant")?,
             &key("distortion_model"),
         )?;
-        let res = doc.numbers_n(
+        let size = doc.resolution(
             doc.req(node, side, "resolution", "[width, height]")?,
             &key("resolution"),
-            2,
-            "width height",
         )?;
-        let size = (
-            sz(res[0], &key("resolution"))?,
-            sz(res[1], &key("resolution"))?,
-        );
         let k = doc.numbers_n(
             doc.req(node, side, "intrinsics", "[fx, fy, cx, cy]")?,
             &key("intrinsics"),
