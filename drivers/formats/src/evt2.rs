@@ -46,8 +46,7 @@ pub struct Evt2Decoder {
     time: i64,
     /// Whole 2^34-µs loops restored from our recorder's `EventPacket.time_base`.
     offset_us: i64,
-    carry: [u8; WORD],
-    carry_len: usize,
+    framer: crate::framing::Framer<WORD>,
     errors: u64,
     started: bool,
 }
@@ -62,8 +61,7 @@ impl Evt2Decoder {
             time_base: None,
             time: 0,
             offset_us: 0,
-            carry: [0; WORD],
-            carry_len: 0,
+            framer: Default::default(),
             errors: 0,
             started: false,
         }
@@ -151,39 +149,13 @@ impl Decoder for Evt2Decoder {
 
     fn decode(&mut self, bytes: &[u8], out: &mut EventBatch) -> usize {
         self.started = true;
-        let cap = out.capacity();
-        let mut pos = 0;
-        if self.carry_len > 0 {
-            if out.events.len() >= cap {
-                return 0;
-            }
-            let need = (WORD - self.carry_len).min(bytes.len());
-            self.carry[self.carry_len..self.carry_len + need].copy_from_slice(&bytes[..need]);
-            self.carry_len += need;
-            pos = need;
-            if self.carry_len < WORD {
-                return pos;
-            }
-            self.carry_len = 0;
-            self.word(u32::from_le_bytes(self.carry), out);
-        }
-        let body = &bytes[pos..];
-        let whole = body.len() / WORD;
-        // One word emits at most one event, so the room left bounds the words taken at once.
-        let room = cap.saturating_sub(out.events.len());
-        let take = whole.min(room);
-        for w in body[..take * WORD].chunks_exact(WORD) {
-            self.word(u32::from_le_bytes([w[0], w[1], w[2], w[3]]), out);
-        }
-        if take < whole {
-            self.finish(out);
-            return pos + take * WORD;
-        }
-        let tail = &body[take * WORD..];
-        self.carry[..tail.len()].copy_from_slice(tail);
-        self.carry_len = tail.len();
+        let mut framer = self.framer;
+        let n = framer.feed(bytes, out, 1, |w, out| {
+            self.word(u32::from_le_bytes(*w), out)
+        });
+        self.framer = framer;
         self.finish(out);
-        bytes.len()
+        n
     }
 
     fn errors(&self) -> u64 {

@@ -106,8 +106,7 @@ pub struct Evt21Decoder {
     time: i64,
     /// Whole 2^34-µs loops restored from our recorder's `EventPacket.time_base`.
     offset_us: i64,
-    carry: [u8; WORD],
-    carry_len: usize,
+    framer: crate::framing::Framer<WORD>,
     errors: u64,
     started: bool,
 }
@@ -124,8 +123,7 @@ impl Evt21Decoder {
             base_set: false,
             time: 0,
             offset_us: 0,
-            carry: [0; WORD],
-            carry_len: 0,
+            framer: Default::default(),
             errors: 0,
             started: false,
         }
@@ -229,45 +227,11 @@ impl Decoder for Evt21Decoder {
 
     fn decode(&mut self, bytes: &[u8], out: &mut EventBatch) -> usize {
         self.started = true;
-        let cap = out.capacity();
-        let mut pos = 0;
-        if self.carry_len > 0 {
-            if out.events.len() + MAX_EVENTS_PER_WORD > cap {
-                return 0;
-            }
-            let need = (WORD - self.carry_len).min(bytes.len());
-            self.carry[self.carry_len..self.carry_len + need].copy_from_slice(&bytes[..need]);
-            self.carry_len += need;
-            pos = need;
-            if self.carry_len < WORD {
-                return pos;
-            }
-            self.carry_len = 0;
-            let w = self.carry;
-            self.word(&w, out);
-        }
-        loop {
-            let body = &bytes[pos..];
-            let whole = body.len() / WORD;
-            if whole == 0 {
-                break;
-            }
-            // Take as many words as the room left can hold in the worst case, unchecked.
-            let take = whole.min(cap.saturating_sub(out.events.len()) / MAX_EVENTS_PER_WORD);
-            if take == 0 {
-                self.finish(out);
-                return pos;
-            }
-            for w in body[..take * WORD].chunks_exact(WORD) {
-                self.word(w, out);
-            }
-            pos += take * WORD;
-        }
-        let tail = &bytes[pos..];
-        self.carry[..tail.len()].copy_from_slice(tail);
-        self.carry_len = tail.len();
+        let mut framer = self.framer;
+        let n = framer.feed(bytes, out, MAX_EVENTS_PER_WORD, |w, out| self.word(w, out));
+        self.framer = framer;
         self.finish(out);
-        bytes.len()
+        n
     }
 
     fn errors(&self) -> u64 {

@@ -14,6 +14,7 @@ pub mod digest;
 pub mod evt2;
 pub mod evt21;
 pub mod evt3;
+mod framing;
 pub mod libcaer;
 pub mod raw;
 
