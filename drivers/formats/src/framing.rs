@@ -1,4 +1,4 @@
-//! Word framing shared by the fixed-width decoders (EVT 2.0, 2.1, 3.0): keeps a partial word
+//! Word framing shared by the EVT 2.0 and 2.1 decoders: keeps a partial word
 //! across chunk boundaries and never takes more words than the batch has room for.
 
 use events::EventBatch;
