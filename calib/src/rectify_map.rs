@@ -4,23 +4,11 @@
 
 use std::mem::MaybeUninit;
 
-use events::{CameraId, Event, Polarity};
+use events::{CameraId, Event};
 
 use crate::rig::StereoRig;
 
-/// An event moved to rectified image coordinates.
-#[derive(Copy, Clone, Debug, PartialEq)]
-#[repr(C)]
-pub struct RectifiedEvent {
-    /// Sensor time in microseconds (unchanged).
-    pub t: i64,
-    /// Rectified column in pixels, pixel centres at integers, `−0.5 ≤ x < width − 0.5`.
-    pub x: f32,
-    /// Rectified row in pixels, `−0.5 ≤ y < height − 0.5`.
-    pub y: f32,
-    /// Sign of the change (unchanged).
-    pub polarity: Polarity,
-}
+pub use events::RectifiedEvent;
 
 /// The rectification table of one camera.
 ///

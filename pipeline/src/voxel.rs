@@ -4,7 +4,6 @@
 //! The grid takes events whose coordinates are already rectified floats, so it does not depend on
 //! how rectification is done (the `calib` crate's per-pixel table produces them).
 
-use events::Polarity;
 
 /// Number of time bins of every voxel grid (hard-coded in the reference node, tracker.md §2).
 pub const BINS: usize = 5;
@@ -13,18 +12,8 @@ pub const BINS: usize = 5;
 /// tracker.md §2).
 pub const DEFAULT_DURATION_US: i64 = 50_000;
 
-/// An event after rectification: float pixel position on the rectified image plane.
-#[derive(Copy, Clone, Debug, PartialEq)]
-pub struct RectifiedEvent {
-    /// Sensor time in microseconds.
-    pub t: i64,
-    /// Rectified column (full-resolution pixels; integer `k` is the centre of pixel `k`).
-    pub x: f32,
-    /// Rectified row (full-resolution pixels).
-    pub y: f32,
-    /// Sign of the change.
-    pub polarity: Polarity,
-}
+/// An event after rectification (the vocabulary crate's type, shared with `calib`).
+pub use events::RectifiedEvent;
 
 /// Statistics of one `std` normalisation (spec/network.md §1.2).
 #[derive(Copy, Clone, Debug, PartialEq)]
@@ -206,6 +195,7 @@ pub fn normalize_std(cells: &mut [f32]) -> NormStats {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use events::Polarity;
     use proptest::prelude::*;
 
     fn ev(t: i64, x: f32, y: f32, on: bool) -> RectifiedEvent {

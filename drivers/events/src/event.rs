@@ -59,6 +59,22 @@ impl Event {
     }
 }
 
+/// An event moved to rectified, undistorted image coordinates (calib's per-pixel table makes
+/// them; the voxel grids consume them). Pixel centres sit at integers:
+/// `−0.5 ≤ x < width − 0.5`, `−0.5 ≤ y < height − 0.5`.
+#[derive(Copy, Clone, Debug, PartialEq)]
+#[repr(C)]
+pub struct RectifiedEvent {
+    /// Sensor time in microseconds (unchanged by rectification).
+    pub t: i64,
+    /// Rectified column in full-resolution pixels.
+    pub x: f32,
+    /// Rectified row in full-resolution pixels.
+    pub y: f32,
+    /// Sign of the change (unchanged).
+    pub polarity: Polarity,
+}
+
 /// An edge on an external trigger input, timestamped on the same counter as CD events.
 #[derive(Copy, Clone, Debug, PartialEq, Eq, Hash)]
 pub struct TriggerEvent {

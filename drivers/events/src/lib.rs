@@ -17,7 +17,7 @@ mod window;
 
 pub use batch::{BatchFlags, EventBatch};
 pub use camera::{CameraId, CameraInfo, SyncRole, Vendor};
-pub use event::{Event, ImuSample, Polarity, TriggerEvent};
+pub use event::{Event, ImuSample, Polarity, RectifiedEvent, TriggerEvent};
 pub use health::{HealthSnapshot, StreamHealth};
 pub use pose::{Pose, StampedPose};
 pub use source::{
