@@ -4,7 +4,6 @@
 //! The grid takes events whose coordinates are already rectified floats, so it does not depend on
 //! how rectification is done (the `calib` crate's per-pixel table produces them).
 
-
 /// Number of time bins of every voxel grid (hard-coded in the reference node, tracker.md §2).
 pub const BINS: usize = 5;
 
