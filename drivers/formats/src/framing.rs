@@ -1,4 +1,4 @@
-//! Word framing shared by the EVT 2.0 and 2.1 decoders: keeps a partial word
+//! Word framing shared by the EVT 2.0/2.1, iniVation and fixed-record decoders: keeps a partial word
 //! across chunk boundaries and never takes more words than the batch has room for.
 
 use events::EventBatch;
@@ -20,6 +20,11 @@ impl<const N: usize> Default for Framer<N> {
 }
 
 impl<const N: usize> Framer<N> {
+    /// Bytes of a partial word held.
+    pub(crate) fn pending(&self) -> usize {
+        self.len
+    }
+
     /// Feeds `bytes`, calling `word` for each complete word while `out` has room for
     /// `max_events` more events. Returns the bytes consumed: all of them (a partial last word
     /// is kept here) unless the batch filled up first.

@@ -6,16 +6,22 @@
 //! counts what it had to skip, and drops data before its first time reference.
 //!
 //! Prophesee: [`evt3`] (EVT 3.0), [`evt2`] (EVT 2.0, with an encoder), [`evt21`] (EVT 2.1, both
-//! byte orders) and [`raw`] (the `.raw` file header, which says which of them follows).
-//! iniVation: [`libcaer`].
+//! byte orders) and [`raw`] (the `.raw` file header, which says which of them follows);
+//! [`dat`] (`.dat` CD records).
+//! iniVation: [`libcaer`], [`libcaer_cmp`] and [`inivation`] (DAVIS and DVXplorer USB words).
+//! Fixed-size records: [`legacy`] (`mono`, `trigger`, ROS 1 `dvs_msgs/EventArray`).
 #![warn(missing_docs)]
 
+pub mod dat;
 pub mod digest;
 pub mod evt2;
 pub mod evt21;
 pub mod evt3;
 mod framing;
+pub mod inivation;
+pub mod legacy;
 pub mod libcaer;
+pub mod libcaer_cmp;
 pub mod raw;
 
 use events::EventBatch;
@@ -37,11 +43,14 @@ pub enum Encoding {
     Mono,
     /// Early Prophesee ROS driver: one u64 per trigger.
     Trigger,
+    /// The events of a ROS 1 `dvs_msgs/EventArray` or `prophesee_event_msgs/EventArray`:
+    /// 13-byte records (not an `EventPacket` encoding; our bag reader names it so).
+    EventArray,
 }
 
 impl Encoding {
     /// Every encoding, in the order they are documented.
-    pub const ALL: [Encoding; 7] = [
+    pub const ALL: [Encoding; 8] = [
         Encoding::Evt3,
         Encoding::Evt2,
         Encoding::Evt21,
@@ -49,6 +58,7 @@ impl Encoding {
         Encoding::LibcaerCmp,
         Encoding::Mono,
         Encoding::Trigger,
+        Encoding::EventArray,
     ];
 
     /// The name as written in `EventPacket.encoding` (lower case).
@@ -61,6 +71,7 @@ impl Encoding {
             Encoding::LibcaerCmp => "libcaer_cmp",
             Encoding::Mono => "mono",
             Encoding::Trigger => "trigger",
+            Encoding::EventArray => "event_array",
         }
     }
 
@@ -147,7 +158,22 @@ pub fn decoder_for(
             evt21::Evt21Endianness::Little,
         ))),
         Encoding::Libcaer => Ok(Box::new(libcaer::LibcaerDecoder::new(width, height))),
-        other => Err(DecoderError::Unsupported(other)),
+        Encoding::LibcaerCmp => Ok(Box::new(libcaer_cmp::LibcaerCmpDecoder::new(width, height))),
+        Encoding::Mono => Ok(Box::new(legacy::RecordDecoder::new(
+            legacy::RecordKind::Mono,
+            width,
+            height,
+        ))),
+        Encoding::Trigger => Ok(Box::new(legacy::RecordDecoder::new(
+            legacy::RecordKind::Trigger,
+            width,
+            height,
+        ))),
+        Encoding::EventArray => Ok(Box::new(legacy::RecordDecoder::new(
+            legacy::RecordKind::EventArray,
+            width,
+            height,
+        ))),
     }
 }
 
@@ -189,11 +215,12 @@ mod tests {
         ];
         assert_eq!(decode("EVT21", &evt21_plain).len(), 3);
         for e in Encoding::ALL {
-            let known = matches!(
-                e,
-                Encoding::Evt3 | Encoding::Evt2 | Encoding::Evt21 | Encoding::Libcaer
-            );
-            assert_eq!(decoder_for(e, 0, 0).is_ok(), known, "{e:?}");
+            assert!(decoder_for(e, 0, 0).is_ok(), "{e:?}");
+            assert_eq!(Encoding::parse(e.name()), Some(e));
         }
+        assert!(matches!(
+            decoder_for_name("evt4", 0, 0),
+            Err(DecoderError::UnknownEncoding(_))
+        ));
     }
 }
