@@ -9,7 +9,7 @@ use std::time::Duration;
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use events::{CameraId, Event, EventBatch, EventSource, Polarity, StreamStatus};
 use formats::Decoder;
-use usb::inivation::words::{Dialect, InivDecoder, InivEncoder};
+use formats::inivation::{Family, InivationConfig, InivationDecoder, InivationEncoder};
 use usb::model::{ModelBus, ModelCamera, ModelKind};
 use usb::{StreamConfig, UsbConfig, UsbSource};
 
@@ -64,9 +64,7 @@ fn bench(c: &mut Criterion) {
     formats::evt3::Evt3Encoder::new().encode(&ev, &mut evt3);
     let dv = events(1_000_000, 346, 260);
     let mut davis = Vec::new();
-    let mut enc = InivEncoder::new(Dialect::Davis);
-    enc.reset(&mut davis);
-    enc.encode(&dv, &mut davis);
+    InivationEncoder::new(Family::Davis).encode(&dv, &mut davis);
 
     let mut g = c.benchmark_group("usb_stream");
     g.sample_size(10);
@@ -98,15 +96,15 @@ fn bench(c: &mut Criterion) {
     g.bench_function("davis346_usb_path", |bch| {
         bch.iter(|| {
             let cam = ModelCamera::new(ModelKind::Davis346, "D")
-                .with_bytes(davis[2..].to_vec())
+                .with_bytes(davis.clone())
                 .with_chunks(vec![16 * 1024]);
-            run_stream(cam, davis.len() - 2)
+            run_stream(cam, davis.len())
         })
     });
     g.bench_function("davis_decoder_alone", |bch| {
         let mut b = EventBatch::with_capacity(CameraId::Left, 1 << 15);
         bch.iter(|| {
-            let mut d = InivDecoder::new(Dialect::Davis, 346, 260, 0).wait_for_reset(true);
+            let mut d = InivationDecoder::new(InivationConfig::davis(346, 260));
             let mut rest = &davis[..];
             let mut n = 0;
             while !rest.is_empty() {

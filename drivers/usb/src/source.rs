@@ -9,16 +9,16 @@ use events::{
     SourceKind, StreamHealth, SyncRole, Vendor,
 };
 use formats::evt3::Evt3Decoder;
+use formats::inivation::InivationDecoder;
 
 use crate::bias::BiasConfig;
 use crate::discovery::{DeviceEntry, DeviceKind};
 use crate::error::DriverError;
 use crate::inivation::InivCamera;
-use crate::inivation::words::InivDecoder;
 use crate::link::{Link, LinkError, Speed, StreamConfig};
 use crate::prophesee::treuzell::{Treuzell, prop};
 use crate::prophesee::{ProphCamera, Sensor, version_string};
-use crate::stream::{StreamDecoder, SyncHook, UsbStream};
+use crate::stream::{ResetGate, StreamDecoder, SyncHook, UsbStream};
 use crate::sync::{SyncCheckConfig, SyncMonitor, SyncReport};
 
 /// Where devices come from: the real USB bus ([`crate::nusb_link::NusbBus`]) or models.
@@ -537,11 +537,9 @@ impl EventSource for UsbSource {
                 Cam::I(c) => {
                     let cfg = self.config.stream.unwrap_or(StreamConfig::INIVATION);
                     let id = c.identity().clone();
-                    let (cols, rows, orient) = id.dvs;
                     c.start(cfg).map(|b| {
-                        let d = InivDecoder::new(id.family.dialect(), cols, rows, orient)
-                            .wait_for_reset(true);
-                        (b, StreamDecoder::Iniv(d))
+                        let d = InivationDecoder::new(id.decoder_config());
+                        (b, StreamDecoder::Iniv(ResetGate::new(d, true)))
                     })
                 }
             };

@@ -9,31 +9,107 @@ use events::{
 };
 use formats::Decoder;
 use formats::evt3::Evt3Decoder;
+use formats::inivation::InivationDecoder;
 
-use crate::inivation::words::InivDecoder;
 use crate::link::BulkStream;
 use crate::sync::{SyncMonitor, SyncVerdict};
 
-/// The decoder of a stream (concrete, so the iniVation reset count can be read).
+/// The decoder of a stream.
 pub enum StreamDecoder {
     /// Prophesee EVT 3.0.
     Evt3(Evt3Decoder),
-    /// iniVation words.
-    Iniv(InivDecoder),
+    /// iniVation words, behind a gate that drops everything before the first timestamp reset.
+    Iniv(ResetGate),
 }
 
 impl StreamDecoder {
-    fn as_decoder(&mut self) -> &mut dyn Decoder {
+    fn decode(&mut self, bytes: &[u8], out: &mut EventBatch) -> usize {
         match self {
-            StreamDecoder::Evt3(d) => d,
-            StreamDecoder::Iniv(d) => d,
+            StreamDecoder::Evt3(d) => d.decode(bytes, out),
+            StreamDecoder::Iniv(g) => g.decode(bytes, out),
+        }
+    }
+
+    fn errors(&self) -> u64 {
+        match self {
+            StreamDecoder::Evt3(d) => d.errors(),
+            StreamDecoder::Iniv(g) => g.dec.errors(),
         }
     }
 
     fn resets(&self) -> u64 {
         match self {
             StreamDecoder::Evt3(_) => 0,
-            StreamDecoder::Iniv(d) => d.resets(),
+            StreamDecoder::Iniv(g) => g.dec.resets(),
+        }
+    }
+}
+
+/// The timestamp-reset special event (code 0, data 1) as stream bytes.
+const RESET_WORD: [u8; 2] = [0x01, 0x00];
+
+/// Feeds an iniVation decoder but discards its output until the stream's first timestamp-reset
+/// word: we reset the timestamps right after start (on the master for a pair), and only time
+/// after that reset is shared by both cameras. The words before it still go through the
+/// decoder, so row/column state is as the camera left it.
+pub struct ResetGate {
+    dec: InivationDecoder,
+    waiting: bool,
+    /// Bytes consumed so far are odd (the decoder holds half a word).
+    odd: bool,
+    last: u8,
+    scratch: EventBatch,
+}
+
+impl ResetGate {
+    /// A gate in front of `dec`; `waiting` false passes everything.
+    pub fn new(dec: InivationDecoder, waiting: bool) -> ResetGate {
+        ResetGate {
+            dec,
+            waiting,
+            odd: false,
+            last: 0,
+            scratch: EventBatch::with_capacity(CameraId::Left, 1 << 12),
+        }
+    }
+
+    fn discard(&mut self, bytes: &[u8]) {
+        let mut rest = bytes;
+        while !rest.is_empty() {
+            self.scratch.clear();
+            let n = self.dec.decode(rest, &mut self.scratch);
+            rest = &rest[n..];
+        }
+        if let Some(&b) = bytes.last() {
+            self.last = b;
+        }
+        self.odd ^= bytes.len() % 2 == 1;
+    }
+
+    fn decode(&mut self, bytes: &[u8], out: &mut EventBatch) -> usize {
+        if !self.waiting {
+            return self.dec.decode(bytes, out);
+        }
+        // A reset word split across transfers: its first byte is held by the decoder.
+        if self.odd && self.last == RESET_WORD[0] && bytes.first() == Some(&RESET_WORD[1]) {
+            self.discard(&bytes[..1]);
+            self.waiting = false;
+            return 1;
+        }
+        let start = usize::from(self.odd);
+        let found = (start..bytes.len().saturating_sub(1))
+            .step_by(2)
+            .find(|&i| bytes[i..i + 2] == RESET_WORD);
+        match found {
+            Some(i) => {
+                self.discard(&bytes[..i]);
+                self.waiting = false;
+                i
+            }
+            None => {
+                self.discard(bytes);
+                bytes.len()
+            }
         }
     }
 }
@@ -109,7 +185,7 @@ impl UsbStream {
         batch: &mut EventBatch,
         triggers_before: usize,
     ) -> Option<SourceError> {
-        let errors = self.decoder.as_decoder().errors();
+        let errors = self.decoder.errors();
         if errors > self.errors_seen {
             self.health.add_decode_errors(errors - self.errors_seen);
             self.errors_seen = errors;
@@ -180,7 +256,7 @@ impl CameraStream for UsbStream {
                 let before = batch.triggers.len();
                 let n = {
                     let data = &self.bulk.current()[self.pos..];
-                    self.decoder.as_decoder().decode(data, batch)
+                    self.decoder.decode(data, batch)
                 };
                 self.pos += n;
                 if let Some(e) = self.after_decode(batch, before) {
@@ -240,5 +316,51 @@ impl CameraStream for UsbStream {
 impl Drop for UsbStream {
     fn drop(&mut self) {
         self.bulk.cancel();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use events::{Event, Polarity};
+    use formats::inivation::{Family, InivationConfig, InivationEncoder};
+
+    fn run(gate: &mut ResetGate, bytes: &[u8], chunk: usize) -> Vec<Event> {
+        let mut b = EventBatch::with_capacity(CameraId::Left, 64);
+        let mut out = Vec::new();
+        for piece in bytes.chunks(chunk) {
+            let mut rest = piece;
+            while !rest.is_empty() {
+                b.clear();
+                let n = gate.decode(rest, &mut b);
+                rest = &rest[n..];
+                out.extend_from_slice(&b.events);
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn gate_drops_what_precedes_the_first_reset_at_any_split() {
+        let before = [Event::new(900, 3, 4, Polarity::On)];
+        let after = [
+            Event::new(5, 1, 2, Polarity::Off),
+            Event::new(7, 1, 2, Polarity::On),
+        ];
+        let mut bytes = vec![0x05, 0x10]; // a row word, so the reset lands at an odd chunk split
+        let mut enc = InivationEncoder::new(Family::Davis);
+        enc.encode(&before, &mut bytes);
+        bytes.extend_from_slice(&RESET_WORD);
+        let mut enc = InivationEncoder::new(Family::Davis);
+        enc.encode(&after, &mut bytes);
+        for chunk in 1..=bytes.len() {
+            let dec = InivationDecoder::new(InivationConfig::davis(346, 260));
+            let mut gate = ResetGate::new(dec, true);
+            assert_eq!(run(&mut gate, &bytes, chunk), after, "chunk {chunk}");
+            assert_eq!(gate.dec.resets(), 1);
+        }
+        let dec = InivationDecoder::new(InivationConfig::davis(346, 260));
+        let mut open = ResetGate::new(dec, false);
+        assert_eq!(run(&mut open, &bytes, 7).len(), 3);
     }
 }

@@ -8,7 +8,6 @@ use std::time::{Duration, Instant};
 use events::{CameraId, EventSource, SourceError};
 use formats::evt3::Evt3Decoder;
 use transport::{RingConfig, TransportError};
-use usb::inivation::words::{Dialect, InivDecoder, InivEncoder};
 use usb::model::{Fault, ModelCamera, ModelKind};
 use usb::{StreamConfig, UsbConfig};
 
@@ -255,14 +254,15 @@ fn transfers_use_the_configured_queue() {
 }
 
 #[test]
-fn davis_decoder_agrees_with_encoder_on_wraps_over_2_31() {
-    // Long-run time: the 2^31 µs overflow (35.8 min) is carried in 64 bits.
+fn davis_time_runs_past_2_31_us_through_the_usb_path() {
+    // Long runs: the 2^31 µs overflow (35.8 min) is carried in 64 bits end to end.
     let t0 = (1i64 << 31) - 50_000;
     let events = gen_events(20_000, 346, 260, t0, 5, 2);
-    let mut bytes = Vec::new();
-    let mut enc = InivEncoder::new(Dialect::Davis);
-    enc.reset(&mut bytes);
-    enc.encode(&events, &mut bytes);
-    let mut d = InivDecoder::new(Dialect::Davis, 346, 260, 0).wait_for_reset(true);
-    assert_eq!(common::decode_all(&mut d, &bytes), events);
+    let cam = ModelCamera::new(ModelKind::Davis346, "S").with_events(events.clone(), Vec::new());
+    let mut src = common::source(std::slice::from_ref(&cam), UsbConfig::default());
+    src.open().unwrap();
+    let c = collect(&mut src, big_rings(), None, Duration::from_secs(20), |c| {
+        c.events[0].len() >= events.len()
+    });
+    assert_eq!(c.events[0], events);
 }

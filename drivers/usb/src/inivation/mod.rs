@@ -2,14 +2,12 @@
 //! (several): version checks, identification, default configuration, start/stop, timestamp
 //! reset, master/slave read-out. Facts and sources: firmware-notes/inivation.md.
 
-pub mod words;
-
 use std::time::Duration;
 
 use crate::bias::BiasConfig;
 use crate::error::DriverError;
 use crate::link::{BulkStream, Link, StreamConfig};
-use words::Dialect;
+use formats::inivation::{Family as WordFamily, ImuModel, InivationConfig};
 
 /// Vendor request: read/write one parameter (value big-endian u32).
 pub const VR_PARAM: u8 = 0xBF;
@@ -60,11 +58,11 @@ impl Family {
         }
     }
 
-    /// The word dialect of the event stream.
-    pub fn dialect(self) -> Dialect {
+    /// The word family of the event stream (formats::inivation).
+    pub fn words(self) -> WordFamily {
         match self {
-            Family::Dvxplorer => Dialect::Dvxplorer,
-            _ => Dialect::Davis,
+            Family::Dvxplorer => WordFamily::Dvxplorer,
+            _ => WordFamily::Davis,
         }
     }
 }
@@ -199,6 +197,27 @@ pub struct InivIdentity {
     pub clocks: (u32, u32),
     /// IMU type (0 none).
     pub imu_type: u32,
+    /// IMU orientation word (module 3 param 1).
+    pub imu_orientation: u32,
+}
+
+impl InivIdentity {
+    /// The decoder configuration for this camera's stream.
+    pub fn decoder_config(&self) -> InivationConfig {
+        let (cols, rows, orient) = self.dvs;
+        InivationConfig {
+            family: self.family.words(),
+            width: cols,
+            height: rows,
+            swap_xy: orient & 4 != 0,
+            imu: match (self.family, self.imu_type) {
+                (Family::Dvxplorer, _) | (_, 3) => ImuModel::Bmi160,
+                (_, 2) => ImuModel::Mpu9250,
+                _ => ImuModel::Mpu6050,
+            },
+            imu_flip: (self.imu_orientation & 7) as u8,
+        }
+    }
 }
 
 /// An opened DAVIS or DVXplorer.
@@ -229,6 +248,7 @@ impl InivCamera {
                 dvs: (0, 0, 0),
                 clocks: (0, 0),
                 imu_type: 0,
+                imu_orientation: 0,
             },
             imu: false,
         };
@@ -262,6 +282,7 @@ impl InivCamera {
         cam.id.dvs = (cols, rows, orient);
         cam.id.clocks = (cam.read(module::SYSINFO, 3)?, cam.read(module::SYSINFO, 5)?);
         cam.id.imu_type = cam.read(module::IMU, 0)?;
+        cam.id.imu_orientation = cam.read(module::IMU, 1)?;
         cam.default_config()?;
         Ok(cam)
     }

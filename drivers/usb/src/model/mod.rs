@@ -14,10 +14,10 @@ use events::{Event, SyncRole, TriggerEvent};
 use formats::evt3::Evt3Encoder;
 
 use crate::discovery::DeviceEntry;
-use crate::inivation::words::{Dialect, InivEncoder};
 use crate::link::{BulkStream, Link, LinkError, Speed, StreamConfig};
 use crate::prophesee::treuzell::{EP_CONTROL_IN, EP_CONTROL_OUT, prop};
 use crate::source::Bus;
+use formats::inivation::{Family as WordFamily, InivationEncoder};
 
 /// Which camera the model plays.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -533,16 +533,16 @@ impl State {
                         }
                     }
                 } else {
-                    let dialect = if self.kind == ModelKind::Dvxplorer {
-                        Dialect::Dvxplorer
+                    let family = if self.kind == ModelKind::Dvxplorer {
+                        WordFamily::Dvxplorer
                     } else {
-                        Dialect::Davis
+                        WordFamily::Davis
                     };
-                    let mut enc = InivEncoder::new(dialect);
+                    let mut enc = InivationEncoder::new(family);
                     let (mut i, mut j) = (0, 0);
                     while i < evs.len() || j < trig.len() {
                         if j < trig.len() && (i >= evs.len() || trig[j].t <= evs[i].t) {
-                            enc.trigger(trig[j].t, trig[j].rising, &mut out);
+                            enc.encode_trigger(&trig[j], &mut out);
                             j += 1;
                         } else {
                             enc.encode(&evs[i..i + 1], &mut out);
