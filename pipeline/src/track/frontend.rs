@@ -1,0 +1,471 @@
+//! What the tracker asks of the network, per frame: [`FrontEnd`], and its implementation on the
+//! CPU network ([`DevoFrontEnd`] over [`DevoNet`]).
+//!
+//! The tracker owns the patch graph, the recurrent hidden states, poses, depths and BA; a front end
+//! owns the per-frame features, kept in **feature slots** `0..slots` that the tracker assigns
+//! (a free list, not the reference's `n mod 32` ring: a slot keeps its features until the tracker
+//! encodes another frame into it). Coordinates are ¼-resolution pixels (the feature grid),
+//! integer `k` = centre of feature pixel `k`.
+//!
+//! Call order per frame: [`FrontEnd::encode_left`] (always), [`FrontEnd::encode_right`] (only if
+//! the frame is kept), then any number of [`FrontEnd::update`], [`FrontEnd::stereo_scores`] and
+//! [`FrontEnd::stereo_refine`] calls. Implementations: [`DevoFrontEnd`] here, the GPU backend, and
+//! the ground-truth oracle of the root package's tests.
+
+use crate::net::{
+    CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, NetError,
+    PatchSelector, SelectError, SplitMix64, Threads, UpdateOut, UpdateScratch, correlation,
+    correlation_r0, patchify,
+};
+
+/// Sizes a front end reports once the image size is known.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct FeatureGrid {
+    /// Feature-grid height `h` (≈ H/4).
+    pub h: usize,
+    /// Feature-grid width `w` (≈ W/4).
+    pub w: usize,
+    /// Per-edge recurrent state size (384 for the official network; 0 for an oracle).
+    pub hidden_dim: usize,
+}
+
+/// One temporal edge as the front end sees it: patch `patch` of the frame in feature slot
+/// `source_slot`, observed in the frame of `target_slot`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct EdgeRef {
+    /// Feature slot of the patch's frame.
+    pub source_slot: u32,
+    /// Patch index within its frame (`0..M`).
+    pub patch: u32,
+    /// Feature slot of the target frame.
+    pub target_slot: u32,
+    /// Source keyframe id (increases with time; the update operator's `ii`).
+    pub ii: i64,
+    /// Target keyframe id (the update operator's `jj`; neighbours are ordered by it).
+    pub jj: i64,
+}
+
+impl EdgeRef {
+    /// Global patch id for grouping (`kk`): unique among live patches.
+    pub fn kk(&self, patches_per_frame: usize) -> i64 {
+        self.source_slot as i64 * patches_per_frame as i64 + self.patch as i64
+    }
+}
+
+/// A patch named by its feature slot and index (stereo calls).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PatchRef {
+    /// Feature slot of the patch's frame.
+    pub slot: u32,
+    /// Patch index within its frame.
+    pub patch: u32,
+    /// The frame's keyframe id (for the update operator's `ii = jj`).
+    pub frame_id: i64,
+    /// The patch centre on the left image (¼-res px).
+    pub centre: [f32; 2],
+}
+
+/// Why a front-end call failed. The tracker turns these into [`super::TrackError`].
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum FrontEndError {
+    /// The network rejected an input (wrong size).
+    #[error("network: {0}")]
+    Net(#[from] NetError),
+    /// Patch selection failed (too small a score map for `M` patches).
+    #[error("patch selection: {0}")]
+    Select(#[from] SelectError),
+    /// Anything else, in words (other implementations).
+    #[error("{0}")]
+    Other(String),
+}
+
+/// The network-side operations the tracker needs. All buffers are the caller's; an
+/// implementation should not allocate per call in steady state.
+pub trait FrontEnd {
+    /// Prepares for `width × height` voxel grids, `patches_per_frame` patches per frame and
+    /// `slots` feature slots; returns the grid sizes. Called once by `Tracker::new`.
+    fn prepare(
+        &mut self,
+        width: usize,
+        height: usize,
+        patches_per_frame: usize,
+        slots: usize,
+    ) -> Result<FeatureGrid, FrontEndError>;
+
+    /// Encodes the left voxel grid (`[5][H][W]`, normalised as network.md §1.2) of the frame at
+    /// `t_us` into `slot`: matching and context features, and the `M` selected patch centres,
+    /// written to `centres` (integers in `[1, w−2] × [1, h−2]`, as floats).
+    fn encode_left(
+        &mut self,
+        slot: u32,
+        t_us: i64,
+        voxels: &[f32],
+        centres: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError>;
+
+    /// Encodes the right voxel grid of the frame in `slot` (matching features only).
+    fn encode_right(&mut self, slot: u32, voxels: &[f32]) -> Result<(), FrontEndError>;
+
+    /// One update-operator pass on temporal edges: `coords` `[E][2][3][3]` are the reprojected
+    /// patch pixels in the target frame (x plane, then y plane), `hidden` `[E][hidden_dim]` is
+    /// updated in place; writes `delta` and `weight` (`[E][2]`: correction of the patch centre in
+    /// ¼-res px, confidences in (0, 1)).
+    fn update(
+        &mut self,
+        edges: &[EdgeRef],
+        coords: &[f32],
+        hidden: &mut [f32],
+        delta: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), FrontEndError>;
+
+    /// Block-matching scores (tracker.md §8.1): for each patch and each x offset `offsets[s]`
+    /// (¼-res px), the score of the patch centre's matching feature against the **right**
+    /// level-1 map of the patch's own frame at `(x − offsets[s], y)` (bilinear, zero padding).
+    /// `scores` is `[P][offsets.len()]`; the tracker takes the argmax.
+    fn stereo_scores(
+        &mut self,
+        patches: &[PatchRef],
+        offsets: &[f32],
+        scores: &mut [f32],
+    ) -> Result<(), FrontEndError>;
+
+    /// Stereo refinement (§8.2): update-operator passes on left→right edges at the fixed
+    /// coordinates `coords` (`[P][2][3][3]`, in the right image of the patch's frame), hidden
+    /// state `hidden` (`[P][hidden_dim]`) updated in place; writes the confidences to `weight`
+    /// (`[P][2]`). The delta is discarded (`use_update_for_BM = False`).
+    fn stereo_refine(
+        &mut self,
+        patches: &[PatchRef],
+        coords: &[f32],
+        hidden: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), FrontEndError>;
+}
+
+/// Per-slot features of the CPU network.
+#[derive(Debug, Default)]
+struct SlotFeatures {
+    left: CorrPyramid,
+    right: CorrPyramid,
+}
+
+/// [`FrontEnd`] on the CPU network. Patch selection is network.md §4 (`scorer`, `multi`, grid),
+/// seeded; features of every slot are kept (left and right pyramids, `gmap`, `imap`).
+pub struct DevoFrontEnd {
+    net: DevoNet,
+    threads: Threads,
+    rng: SplitMix64,
+    m: usize,
+    voxel_size: Option<(usize, usize)>,
+    grid: FeatureGrid,
+    frame: FrameScratch,
+    feats: FrameFeatures,
+    right_fmap: Vec<f32>,
+    selector: PatchSelector,
+    slots: Vec<SlotFeatures>,
+    /// `[slots·M][3][3][c]` channel-last matching patches (row = `slot·M + p`).
+    gmap: Vec<f32>,
+    /// `[slots·M][dim]` context vectors.
+    imap: Vec<f32>,
+    upd: UpdateScratch,
+    corr: Vec<f32>,
+    inp: Vec<f32>,
+    ii: Vec<i64>,
+    jj: Vec<i64>,
+    kk: Vec<i64>,
+    cedges: Vec<CorrEdge>,
+    bm_coords: Vec<f32>,
+    bm_out: Vec<f32>,
+    delta_scratch: Vec<f32>,
+}
+
+impl DevoFrontEnd {
+    /// Wraps `net`; `threads` bounds the cores one GEMM may use; `seed` seeds patch selection.
+    pub fn new(net: DevoNet, threads: Threads, seed: u64) -> DevoFrontEnd {
+        let dim = net.dims().dim_inet;
+        DevoFrontEnd {
+            net,
+            threads,
+            rng: SplitMix64(seed),
+            m: 0,
+            voxel_size: None,
+            grid: FeatureGrid {
+                h: 0,
+                w: 0,
+                hidden_dim: dim,
+            },
+            frame: FrameScratch::new(threads),
+            feats: FrameFeatures::default(),
+            right_fmap: Vec::new(),
+            selector: PatchSelector::new(),
+            slots: Vec::new(),
+            gmap: Vec::new(),
+            imap: Vec::new(),
+            upd: UpdateScratch::new(0, dim, threads),
+            corr: Vec::new(),
+            inp: Vec::new(),
+            ii: Vec::new(),
+            jj: Vec::new(),
+            kk: Vec::new(),
+            cedges: Vec::new(),
+            bm_coords: Vec::new(),
+            bm_out: Vec::new(),
+            delta_scratch: Vec::new(),
+        }
+    }
+
+    /// The network.
+    pub fn net(&self) -> &DevoNet {
+        &self.net
+    }
+
+    fn grow_edges(&mut self, e: usize) {
+        let d = self.grid.hidden_dim;
+        if self.corr.len() < e * CORR_FEATURES {
+            self.corr.resize(e * CORR_FEATURES, 0.0);
+            self.inp.resize(e * d, 0.0);
+            self.upd = UpdateScratch::new(e, d, self.threads);
+        }
+    }
+
+    /// Runs the correlation + update operator on the edges in `self.cedges` / `ii` / `jj` / `kk`
+    /// against the left (`right = false`) or right pyramids.
+    fn run_update(
+        &mut self,
+        coords: &[f32],
+        hidden: &mut [f32],
+        delta: &mut [f32],
+        weight: &mut [f32],
+        right: bool,
+    ) -> Result<(), FrontEndError> {
+        let e = self.cedges.len();
+        let d = self.grid.hidden_dim;
+        // One small vector of references per call (slots ≤ a few dozen).
+        let pyrs: Vec<&CorrPyramid> = self
+            .slots
+            .iter()
+            .map(|s| if right { &s.right } else { &s.left })
+            .collect();
+        correlation(
+            &self.gmap,
+            &pyrs,
+            &self.cedges,
+            coords,
+            &mut self.corr[..e * CORR_FEATURES],
+        );
+        drop(pyrs);
+        for (i, edge) in self.cedges.iter().enumerate() {
+            self.inp[i * d..(i + 1) * d]
+                .copy_from_slice(&self.imap[edge.patch * d..(edge.patch + 1) * d]);
+        }
+        self.net.update().forward(
+            hidden,
+            &self.inp[..e * d],
+            &self.corr[..e * CORR_FEATURES],
+            Edges {
+                ii: &self.ii[..e],
+                jj: &self.jj[..e],
+                kk: &self.kk[..e],
+            },
+            UpdateOut { delta, weight },
+            &mut self.upd,
+        )?;
+        Ok(())
+    }
+}
+
+impl FrontEnd for DevoFrontEnd {
+    fn prepare(
+        &mut self,
+        width: usize,
+        height: usize,
+        patches_per_frame: usize,
+        slots: usize,
+    ) -> Result<FeatureGrid, FrontEndError> {
+        let (h, w) = self
+            .net
+            .feature_size(height, width)
+            .ok_or(NetError::InputTooSmall {
+                h: height,
+                w: width,
+            })?;
+        let c = self.net.dims().dim_fnet;
+        let d = self.net.dims().dim_inet;
+        self.m = patches_per_frame;
+        self.voxel_size = Some((height, width));
+        self.grid = FeatureGrid {
+            h,
+            w,
+            hidden_dim: d,
+        };
+        self.slots = (0..slots)
+            .map(|_| SlotFeatures {
+                left: CorrPyramid::new(c, h, w),
+                right: CorrPyramid::new(c, h, w),
+            })
+            .collect();
+        self.gmap = vec![0.0; slots * patches_per_frame * 9 * c];
+        self.imap = vec![0.0; slots * patches_per_frame * d];
+        Ok(self.grid)
+    }
+
+    fn encode_left(
+        &mut self,
+        slot: u32,
+        _t_us: i64,
+        voxels: &[f32],
+        centres: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        let (m, s) = (self.m, slot as usize);
+        let dims = self.net.dims();
+        let (vh, vw) = self
+            .voxel_size
+            .ok_or_else(|| FrontEndError::Other("encode_left called before prepare".to_string()))?;
+        self.net
+            .encode(voxels, vh, vw, true, &mut self.frame, &mut self.feats)?;
+        let f = &self.feats;
+        self.selector
+            .select(&f.scores, f.sh, f.sw, m, &mut self.rng, &mut centres[..m])?;
+        let c = dims.dim_fnet;
+        let d = dims.dim_inet;
+        patchify(
+            &f.fmap,
+            c,
+            f.h,
+            f.w,
+            &centres[..m],
+            1,
+            true,
+            &mut self.gmap[s * m * 9 * c..(s + 1) * m * 9 * c],
+        );
+        patchify(
+            &f.imap,
+            d,
+            f.h,
+            f.w,
+            &centres[..m],
+            0,
+            true,
+            &mut self.imap[s * m * d..(s + 1) * m * d],
+        );
+        self.slots[s].left.build(&f.fmap);
+        Ok(())
+    }
+
+    fn encode_right(&mut self, slot: u32, voxels: &[f32]) -> Result<(), FrontEndError> {
+        let (vh, vw) = self.voxel_size.ok_or_else(|| {
+            FrontEndError::Other("encode_right called before prepare".to_string())
+        })?;
+        self.net
+            .run_fnet(voxels, vh, vw, &mut self.frame, &mut self.right_fmap)?;
+        self.slots[slot as usize].right.build(&self.right_fmap);
+        Ok(())
+    }
+
+    fn update(
+        &mut self,
+        edges: &[EdgeRef],
+        coords: &[f32],
+        hidden: &mut [f32],
+        delta: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        let m = self.m;
+        self.grow_edges(edges.len());
+        self.cedges.clear();
+        self.ii.clear();
+        self.jj.clear();
+        self.kk.clear();
+        for e in edges {
+            let kk = e.kk(m);
+            self.cedges.push(CorrEdge {
+                patch: kk as usize,
+                frame: e.target_slot as usize,
+            });
+            self.ii.push(e.ii);
+            self.jj.push(e.jj);
+            self.kk.push(kk);
+        }
+        self.run_update(coords, hidden, delta, weight, false)
+    }
+
+    fn stereo_scores(
+        &mut self,
+        patches: &[PatchRef],
+        offsets: &[f32],
+        scores: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        let m = self.m;
+        let n = offsets.len();
+        self.cedges.clear();
+        self.bm_coords.clear();
+        for q in patches {
+            let kk = q.slot as usize * m + q.patch as usize;
+            for &o in offsets {
+                self.cedges.push(CorrEdge {
+                    patch: kk,
+                    frame: q.slot as usize,
+                });
+                // Only the centre pixel is scored (quirk 16: the reference evaluates all 9 and
+                // keeps the centre); non-finite coordinates make the kernel skip a pixel.
+                let base = self.bm_coords.len();
+                self.bm_coords.resize(base + 18, f32::NAN);
+                self.bm_coords[base + 4] = q.centre[0] - o;
+                self.bm_coords[base + 9 + 4] = q.centre[1];
+            }
+        }
+        let e = self.cedges.len();
+        if self.bm_out.len() < 9 * e {
+            self.bm_out.resize(9 * e, 0.0);
+        }
+        let pyrs: Vec<&CorrPyramid> = self.slots.iter().map(|s| &s.right).collect();
+        correlation_r0(
+            &self.gmap,
+            &pyrs,
+            &self.cedges,
+            &self.bm_coords,
+            &mut self.bm_out[..9 * e],
+        );
+        for (i, s) in scores[..patches.len() * n].iter_mut().enumerate() {
+            *s = self.bm_out[9 * i + 4];
+        }
+        Ok(())
+    }
+
+    fn stereo_refine(
+        &mut self,
+        patches: &[PatchRef],
+        coords: &[f32],
+        hidden: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        let m = self.m;
+        let p = patches.len();
+        self.grow_edges(p);
+        self.cedges.clear();
+        self.ii.clear();
+        self.jj.clear();
+        self.kk.clear();
+        for q in patches {
+            let kk = q.slot as i64 * m as i64 + q.patch as i64;
+            self.cedges.push(CorrEdge {
+                patch: kk as usize,
+                frame: q.slot as usize,
+            });
+            self.ii.push(q.frame_id);
+            self.jj.push(q.frame_id);
+            self.kk.push(kk);
+        }
+        if self.delta_scratch.len() < 2 * p {
+            self.delta_scratch.resize(2 * p, 0.0);
+        }
+        let mut delta = std::mem::take(&mut self.delta_scratch);
+        // Two passes at the same coordinates; the second pass's weight is the one used (§8.2).
+        let r = self
+            .run_update(coords, hidden, &mut delta[..2 * p], weight, true)
+            .and_then(|()| self.run_update(coords, hidden, &mut delta[..2 * p], weight, true));
+        self.delta_scratch = delta;
+        r
+    }
+}

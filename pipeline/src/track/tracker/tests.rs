@@ -1,0 +1,379 @@
+use super::*;
+use crate::track::geometric::{GeometricFrontEnd, GeometricScene, Plane};
+
+const W: usize = 320;
+const H: usize = 240;
+
+fn intr() -> Intrinsics {
+    Intrinsics {
+        fx: 200.0,
+        fy: 200.0,
+        cx: 160.0,
+        cy: 120.0,
+    }
+}
+
+fn geometry(baseline_m: f64) -> StereoGeometry {
+    StereoGeometry {
+        left: intr(),
+        right: intr(),
+        baseline_m,
+        width: W,
+        height: H,
+    }
+}
+
+fn config() -> TrackerConfig {
+    TrackerConfig {
+        patches_per_frame: 48,
+        removal_window: 10,
+        optimization_window: 8,
+        patch_lifetime: 8,
+        search_range: 80,
+        keyframe_thresh: 6.0,
+        ..TrackerConfig::default()
+    }
+}
+
+/// `world_from_cam` of a camera moving forward, swaying sideways and turning slightly.
+fn true_world_from_cam(t_s: f64, speed: f64) -> Se3 {
+    let xi = [
+        0.6 * (0.9 * t_s).sin(),
+        0.1 * (1.3 * t_s).sin(),
+        speed * t_s,
+        0.03 * (0.7 * t_s).sin(),
+        0.08 * (0.9 * t_s).sin(),
+        0.02 * t_s,
+    ];
+    Se3 {
+        translation: [xi[0], xi[1], xi[2]],
+        rotation: So3::exp([xi[3], xi[4], xi[5]]),
+    }
+}
+
+use crate::track::se3::So3;
+
+fn scene(speed: f64, duration_s: f64, noise_px: f64) -> GeometricScene {
+    let trajectory = (0..=(duration_s * 100.0) as i64)
+        .map(|k| {
+            let t_us = k * 10_000;
+            (
+                t_us,
+                true_world_from_cam(t_us as f64 * 1e-6, speed).inverse(),
+            )
+        })
+        .collect();
+    GeometricScene {
+        intrinsics: intr(),
+        baseline_m: 0.2,
+        planes: vec![
+            // A wall 7 m ahead, a floor 1.5 m below, a side wall 3 m to the left.
+            Plane {
+                normal: [0.0, 0.0, 1.0],
+                offset: 7.0 + speed * duration_s,
+            },
+            Plane {
+                normal: [0.0, 1.0, 0.0],
+                offset: 1.5,
+            },
+            Plane {
+                normal: [1.0, 0.0, 0.0],
+                offset: -3.0,
+            },
+        ],
+        trajectory,
+        noise_px,
+        confidence: 0.9,
+        seed: 7,
+    }
+}
+
+fn voxels() -> Vec<f32> {
+    (0..BINS * W * H)
+        .map(|i| if i % 7 == 0 { 1.0 } else { 0.0 })
+        .collect()
+}
+
+struct Run {
+    reports: Vec<StepReport>,
+    trajectory: Vec<StampedPose>,
+    truth: Vec<Se3>,
+}
+
+fn run(cfg: TrackerConfig, geom: StereoGeometry, sc: GeometricScene, frames: usize) -> Run {
+    let mut tr = Tracker::new(cfg, geom, GeometricFrontEnd::new(sc.clone())).unwrap();
+    let v = voxels();
+    let mut reports = Vec::new();
+    for f in 0..frames {
+        let t_us = 100_000 * f as i64;
+        reports.push(tr.step(t_us, &v, &v).unwrap());
+    }
+    let fe = GeometricFrontEnd::new(sc);
+    let trajectory = tr.finish();
+    let truth = trajectory
+        .iter()
+        .map(|s| fe.pose_at(s.t_us).inverse())
+        .collect();
+    Run {
+        reports,
+        trajectory,
+        truth,
+    }
+}
+
+/// RMS position error after expressing the truth in the first frame's camera (the tracker's
+/// world), and the path length.
+fn position_rmse(r: &Run) -> (f64, f64) {
+    let w0 = r.truth[0].inverse();
+    let (mut se, mut len) = (0.0, 0.0);
+    for (k, (est, gt)) in r.trajectory.iter().zip(&r.truth).enumerate() {
+        let g = (w0 * *gt).translation;
+        let e = est.world_from_cam.translation;
+        se += (0..3).map(|a| (g[a] - e[a]).powi(2)).sum::<f64>();
+        if k > 0 {
+            let p = (w0 * r.truth[k - 1]).translation;
+            len += (0..3).map(|a| (g[a] - p[a]).powi(2)).sum::<f64>().sqrt();
+        }
+    }
+    ((se / r.trajectory.len() as f64).sqrt(), len)
+}
+
+#[test]
+fn recovers_a_metric_trajectory_from_exact_correspondences() {
+    let r = run(config(), geometry(0.2), scene(0.8, 6.0, 0.05), 60);
+    assert_eq!(r.trajectory.len(), 60, "every processed frame has a pose");
+    assert!(r.reports.iter().any(|x| x.just_initialised));
+    assert!(r.reports.iter().all(|x| !x.lost));
+    let (rmse, len) = position_rmse(&r);
+    assert!(len > 3.0, "path {len}");
+    assert!(rmse < 0.005 * len, "rmse {rmse} m over {len} m");
+}
+
+#[test]
+fn halved_baseline_halves_the_scale() {
+    let r = run(config(), geometry(0.1), scene(0.8, 6.0, 0.0), 60);
+    let (rmse, len) = position_rmse(&r);
+    assert!(rmse > 0.1 * len, "rmse {rmse} m over {len} m");
+}
+
+#[test]
+fn slow_motion_removes_keyframes_but_keeps_every_frame() {
+    let cfg = TrackerConfig {
+        keyframe_thresh: 30.0,
+        ..config()
+    };
+    let r = run(cfg, geometry(0.2), scene(0.8, 6.0, 0.0), 50);
+    assert_eq!(r.trajectory.len(), 50);
+    let last = r.reports.last().unwrap();
+    assert!(last.initialised);
+    // With a high threshold a keyframe is removed every step: the window stays short.
+    assert!(last.keyframes <= 8, "{} keyframes", last.keyframes);
+    let (rmse, len) = position_rmse(&r);
+    assert!(rmse < 0.01 * len, "rmse {rmse} m over {len} m");
+}
+
+#[test]
+fn long_runs_keep_the_window_bounded() {
+    let mut tr = Tracker::new(
+        config(),
+        geometry(0.2),
+        GeometricFrontEnd::new(scene(0.8, 40.0, 0.0)),
+    )
+    .unwrap();
+    let v = voxels();
+    let mut out = Vec::new();
+    let cap = tr.max_live;
+    let mut max_pending = 0;
+    for f in 0..300 {
+        let rep = tr.step(100_000 * f as i64, &v, &v).unwrap();
+        assert!(rep.keyframes <= cap);
+        if f >= 100 {
+            // After initialisation (whose probe-rejected frames wait for 8 keyframes).
+            max_pending = max_pending.max(tr.history.pending_len());
+        }
+        tr.drain_final(&mut out);
+    }
+    println!("max pending {max_pending}, cap {cap}");
+    // Pending frames: those after the oldest keyframe whose pose may still change; about 50
+    // here (a keyframe is removed most steps), flat over the run.
+    assert!(max_pending <= 100, "{max_pending}");
+    out.extend(tr.finish());
+    assert_eq!(out.len(), 300);
+    assert!(out.windows(2).all(|w| w[0].t_us < w[1].t_us));
+}
+
+#[test]
+fn bad_input_is_reported_not_fatal() {
+    let mut tr = Tracker::new(
+        config(),
+        geometry(0.2),
+        GeometricFrontEnd::new(scene(0.8, 6.0, 0.0)),
+    )
+    .unwrap();
+    let v = voxels();
+    let zeros = vec![0.0; v.len()];
+    // First-frame rule.
+    let r = tr.step(0, &zeros, &v).unwrap();
+    assert_eq!(r.outcome, FrameOutcome::FirstFrameDropped);
+    assert_eq!(tr.frames(), 0);
+    assert!(matches!(
+        tr.step(1, &v[1..], &v),
+        Err(TrackError::VoxelShape { camera: "left", .. })
+    ));
+    let r = tr.step(100_000, &v, &v).unwrap();
+    assert_eq!(r.outcome, FrameOutcome::Keyframe);
+    assert!(matches!(
+        tr.step(100_000, &v, &v),
+        Err(TrackError::TimeNotIncreasing { .. })
+    ));
+    let r = tr.step(200_000, &v, &zeros).unwrap();
+    assert_eq!(r.outcome, FrameOutcome::EmptyWindow);
+    assert!(r.world_from_cam.is_none());
+    assert_eq!(tr.frames(), 1);
+    assert!(
+        Tracker::new(
+            config(),
+            geometry(-0.2),
+            GeometricFrontEnd::new(scene(0.8, 6.0, 0.0))
+        )
+        .is_err()
+    );
+    let bad = TrackerConfig {
+        patches_per_frame: 7,
+        ..config()
+    };
+    assert!(matches!(
+        Tracker::new(
+            bad,
+            geometry(0.2),
+            GeometricFrontEnd::new(scene(0.8, 6.0, 0.0))
+        ),
+        Err(TrackError::Config(_))
+    ));
+}
+
+/// A front end that turns to NaN after `good` update calls.
+struct Poisoned {
+    inner: GeometricFrontEnd,
+    calls: usize,
+    good: usize,
+}
+
+impl FrontEnd for Poisoned {
+    fn prepare(
+        &mut self,
+        w: usize,
+        h: usize,
+        m: usize,
+        s: usize,
+    ) -> Result<FeatureGrid, FrontEndError> {
+        self.inner.prepare(w, h, m, s)
+    }
+    fn encode_left(
+        &mut self,
+        slot: u32,
+        t: i64,
+        v: &[f32],
+        c: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        self.inner.encode_left(slot, t, v, c)
+    }
+    fn encode_right(&mut self, slot: u32, v: &[f32]) -> Result<(), FrontEndError> {
+        self.inner.encode_right(slot, v)
+    }
+    fn update(
+        &mut self,
+        e: &[EdgeRef],
+        c: &[f32],
+        h: &mut [f32],
+        d: &mut [f32],
+        w: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        self.inner.update(e, c, h, d, w)?;
+        self.calls += 1;
+        if self.calls > self.good {
+            d.fill(f32::NAN);
+            w.fill(f32::NAN);
+        }
+        Ok(())
+    }
+    fn stereo_scores(
+        &mut self,
+        p: &[PatchRef],
+        o: &[f32],
+        s: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        self.inner.stereo_scores(p, o, s)
+    }
+    fn stereo_refine(
+        &mut self,
+        p: &[PatchRef],
+        c: &[f32],
+        h: &mut [f32],
+        w: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        self.inner.stereo_refine(p, c, h, w)
+    }
+}
+
+#[test]
+fn nan_from_the_network_loses_the_track_and_reinitialises() {
+    let fe = Poisoned {
+        inner: GeometricFrontEnd::new(scene(0.8, 8.0, 0.0)),
+        calls: 0,
+        good: 40,
+    };
+    let mut tr = Tracker::new(config(), geometry(0.2), fe).unwrap();
+    let v = voxels();
+    let mut lost_at = None;
+    let mut before = Vec::new();
+    let mut nonfinite = 0;
+    for f in 0..60 {
+        let r = tr.step(100_000 * f as i64, &v, &v).unwrap();
+        if r.lost && lost_at.is_none() {
+            lost_at = Some(f);
+            before = tr.trajectory();
+            assert!(!r.initialised);
+        }
+        nonfinite += r.nonfinite_outputs;
+    }
+    let lost_at = lost_at.expect("the track was never declared lost");
+    assert!(nonfinite > 0);
+    let after = tr.finish();
+    assert_eq!(after.len(), 60);
+    // Poses produced before the loss are unchanged and finite.
+    for (a, b) in before.iter().zip(&after) {
+        assert_eq!(a, b);
+        assert!(a.world_from_cam.translation.iter().all(|v| v.is_finite()));
+    }
+    assert!(before.len() as u64 >= lost_at);
+}
+
+#[test]
+#[ignore]
+fn debug_print() {
+    let r = run(config(), geometry(0.2), scene(0.8, 6.0, 0.0), 60);
+    let w0 = r.truth[0].inverse();
+    for (k, (est, gt)) in r.trajectory.iter().zip(&r.truth).enumerate() {
+        let g = (w0 * *gt).translation;
+        let e = est.world_from_cam.translation;
+        let rep = &r.reports[k];
+        println!(
+            "{k} {:?} kf={} e=({:.3},{:.3},{:.3}) g=({:.3},{:.3},{:.3}) ba={:?}",
+            rep.outcome,
+            rep.keyframes,
+            e[0],
+            e[1],
+            e[2],
+            g[0],
+            g[1],
+            g[2],
+            rep.ba.map(|b| (
+                b.initial_cost,
+                b.last_cost,
+                b.valid_temporal_edges,
+                b.valid_stereo_edges
+            ))
+        );
+    }
+}
