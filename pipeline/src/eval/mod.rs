@@ -17,16 +17,21 @@
 mod align;
 mod ate;
 mod geom;
+mod pyrandom;
+mod rpe;
 mod stats;
 mod sync;
 mod tum;
+mod tum_rpe;
 
 pub use align::{AlignMode, Sim3, origin_alignment, umeyama};
 pub use ate::{AlignOptions, Aligned, AteResult, associate_and_align, ate};
 pub use geom::{Mat3, Pose, Vec3};
+pub use rpe::{DeltaUnit, RpeOptions, RpeResult, rpe};
 pub use stats::Stats;
 pub use sync::{Association, DEFAULT_MAX_DIFF_S, associate};
 pub use tum::{DuplicateStamps, Trajectory, TumOptions};
+pub use tum_rpe::{TumDeltaUnit, TumRpeOptions, TumRpePair, TumRpeResult, tum_rpe};
 
 /// Number of poses and time span of a trajectory, for error messages.
 #[derive(Clone, Copy, Debug, PartialEq)]

@@ -226,6 +226,22 @@ impl Trajectory {
             .sum()
     }
 
+    /// Every pose conjugated by `D = diag(−1, −1, 1)`: `T ↦ D T D`, i.e. positions
+    /// `(−x, −y, z)` and quaternions `(−qx, −qy, qz, qw)`. datasets.md §6.8: the DSEC 04a–04f
+    /// ground truth shipped by SDEVO/ESVO2 is in an x-left, y-up camera convention and needs this
+    /// before RPE against a left-camera (x-right, y-down) estimate.
+    pub fn flipped_xy(&self) -> Trajectory {
+        let mut out = self.clone();
+        for i in 0..out.len() {
+            let p = out.positions[i];
+            let q = out.quats_xyzw[i];
+            out.positions[i] = [-p[0], -p[1], p[2]];
+            out.quats_xyzw[i] = [-q[0], -q[1], q[2], q[3]];
+            out.poses[i] = Pose::from_tum(out.positions[i], out.quats_xyzw[i]);
+        }
+        out
+    }
+
     /// The poses at `indices`, in that order (an index may repeat).
     pub fn select(&self, indices: &[usize]) -> Trajectory {
         Trajectory {
