@@ -1,0 +1,376 @@
+//! Ground truth in each dataset's native format, converted to TUM `world_from_left_camera`
+//! poses (datasets.md §3, §6.1, §6.8), and a TUM text writer.
+
+use std::io::Write;
+use std::path::Path;
+
+use nalgebra::{Matrix3, Matrix4, Quaternion, Rotation3, UnitQuaternion, Vector3};
+
+use crate::Dataset;
+use crate::error::{DatasetError, Result};
+use crate::h5;
+
+/// One pose: time in seconds, position in metres, unit quaternion `(x, y, z, w)` (Hamilton).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct GtPose {
+    /// Seconds on the dataset clock (the clock of the event timestamps, in seconds).
+    pub t: f64,
+    /// Translation in metres.
+    pub position: [f64; 3],
+    /// Unit quaternion, scalar last.
+    pub rotation_xyzw: [f64; 4],
+}
+
+/// How the ground-truth file stores poses.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum GtFormat {
+    /// TUM text: `t tx ty tz qx qy qz qw`, seconds; `#` comments and leading header lines
+    /// skipped (SDEVO's GT files, VECtor `*.synced.gt.txt`).
+    Tum,
+    /// TUM-VIE `mocap_data.txt`: one header line, then TUM columns with `t` in microseconds.
+    TumMicros,
+    /// MVSEC `*_gt.hdf5`: `davis/left/pose` (N, 4, 4) and `davis/left/pose_ts` (s).
+    MvsecH5,
+    /// M3ED pose file: `Cn_T_C0` (N, 4, 4) and `ts` (µs); the pose is `(Cn_T_C0)⁻¹`.
+    M3edH5,
+}
+
+/// The frame the file's poses are in, and what the loader does about it (datasets.md §6.8).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum GtConvention {
+    /// Already `world_from_left_camera`: used as is.
+    CameraFrame,
+    /// DSEC `04a`–`04f`: axes x left, y up, z forward; conjugated by `diag(−1, −1, 1)`.
+    DsecBodyAxes,
+    /// A body or mocap frame (VECtor large-scale and `.synced.gt.txt`, TUM-VIE `mocap_data`,
+    /// `*_vicon`, DSEC `lio_gps_*`): loaded as is; good for ATE after alignment only.
+    RawBody,
+    /// Not verified (DSEC `11b`, `city*/cam`): loaded as is, with a warning.
+    Unverified,
+}
+
+/// Loaded ground truth with what the loader did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GroundTruth {
+    /// Poses in time order.
+    pub poses: Vec<GtPose>,
+    /// The convention the poses were converted from.
+    pub convention: GtConvention,
+    /// Warnings for the user (raw frames, unverified files).
+    pub notes: Vec<String>,
+}
+
+/// Picks the convention of a ground-truth file of `dataset` from its name (datasets.md §6.8).
+pub fn convention_for(dataset: Dataset, path: &Path) -> GtConvention {
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    let stem = name.split('.').next().unwrap_or("").to_string();
+    let parent = path
+        .parent()
+        .and_then(|p| p.file_name())
+        .map(|n| n.to_string_lossy().to_ascii_lowercase())
+        .unwrap_or_default();
+    match dataset {
+        Dataset::Dsec => {
+            let code = stem
+                .strip_prefix("zurich_city_")
+                .map(|s| s.replace('_', ""))
+                .unwrap_or(stem.clone());
+            if matches!(code.as_str(), "04a" | "04b" | "04c" | "04d" | "04e" | "04f") {
+                GtConvention::DsecBodyAxes
+            } else if code == "11a" {
+                GtConvention::CameraFrame
+            } else if stem.starts_with("lio_gps") {
+                GtConvention::RawBody
+            } else {
+                GtConvention::Unverified
+            }
+        }
+        Dataset::TumVie => {
+            if stem == "mocap_data" || stem.ends_with("_vicon") {
+                GtConvention::RawBody
+            } else {
+                GtConvention::CameraFrame
+            }
+        }
+        Dataset::Vector => {
+            let raw_name = ["corridors_", "mountain_", "units_"]
+                .iter()
+                .any(|p| stem.starts_with(p))
+                || stem == "sofa_fast";
+            if name.ends_with(".synced.gt.txt") || (raw_name && !stem.ends_with("_cam")) {
+                GtConvention::RawBody
+            } else {
+                GtConvention::CameraFrame
+            }
+        }
+        Dataset::Mvsec | Dataset::Rpg | Dataset::M3ed => GtConvention::CameraFrame,
+        Dataset::RepackedBag => {
+            if parent == "dsec" {
+                convention_for(Dataset::Dsec, path)
+            } else {
+                GtConvention::Unverified
+            }
+        }
+    }
+}
+
+fn err(dataset: Dataset, path: &Path, reason: impl Into<String>) -> DatasetError {
+    DatasetError::new(Some(dataset), path, reason)
+}
+
+/// Loads `path` (stored as `format`, frame `convention`) as `world_from_left_camera` poses.
+pub fn load(
+    dataset: Dataset,
+    path: &Path,
+    format: GtFormat,
+    convention: GtConvention,
+) -> Result<GroundTruth> {
+    let mut poses = match format {
+        GtFormat::Tum | GtFormat::TumMicros => {
+            let text = std::fs::read_to_string(path)
+                .map_err(|e| err(dataset, path, format!("cannot read: {e}")))?;
+            let scale = if format == GtFormat::TumMicros {
+                1e-6
+            } else {
+                1.0
+            };
+            parse_tum(&text, scale).map_err(|r| err(dataset, path, r))?
+        }
+        GtFormat::MvsecH5 => load_matrices(
+            dataset,
+            path,
+            "davis/left/pose",
+            "davis/left/pose_ts",
+            1.0,
+            false,
+        )?,
+        GtFormat::M3edH5 => load_matrices(dataset, path, "Cn_T_C0", "ts", 1e-6, true)?,
+    };
+    if poses.is_empty() {
+        return Err(err(dataset, path, "no poses in the ground-truth file"));
+    }
+    for (i, w) in poses.windows(2).enumerate() {
+        if w[1].t < w[0].t {
+            return Err(err(
+                dataset,
+                path,
+                format!(
+                    "ground-truth times go backwards at pose {}: {} s after {} s",
+                    i + 1,
+                    w[1].t,
+                    w[0].t
+                ),
+            ));
+        }
+    }
+    let mut notes = Vec::new();
+    match convention {
+        GtConvention::CameraFrame => {}
+        GtConvention::DsecBodyAxes => {
+            for p in &mut poses {
+                *p = conjugate_diag(p, [-1.0, -1.0, 1.0]);
+            }
+            notes.push(
+                "DSEC 04a-04f ground truth has axes x left, y up, z forward: conjugated by \
+                 diag(-1,-1,1) into the camera frame (datasets.md 6.8)"
+                    .into(),
+            );
+        }
+        GtConvention::RawBody => notes.push(format!(
+            "{}: poses are of the mocap/body frame, not the left camera: use them for ATE after \
+             alignment only",
+            path.display()
+        )),
+        GtConvention::Unverified => notes.push(format!(
+            "{}: the frame of this ground truth is not verified (datasets.md 6.8); check before \
+             computing RPE",
+            path.display()
+        )),
+    }
+    Ok(GroundTruth {
+        poses,
+        convention,
+        notes,
+    })
+}
+
+/// Parses TUM text; `scale` converts the first column to seconds. Lines starting with `#`,
+/// blank lines and non-numeric lines before the first pose are skipped; after it, a malformed
+/// line is an error naming the line.
+pub fn parse_tum(text: &str, scale: f64) -> std::result::Result<Vec<GtPose>, String> {
+    let mut out = Vec::new();
+    for (n, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() || line.starts_with('#') {
+            continue;
+        }
+        let vals: Vec<f64> = line
+            .split(|c: char| c.is_whitespace() || c == ',')
+            .filter(|s| !s.is_empty())
+            .map(str::parse::<f64>)
+            .collect::<std::result::Result<_, _>>()
+            .unwrap_or_default();
+        if vals.len() != 8 || !vals.iter().all(|v| v.is_finite()) {
+            if out.is_empty() {
+                continue; // a header line
+            }
+            return Err(format!(
+                "line {}: expected 8 numbers `t tx ty tz qx qy qz qw`, got {line:?}",
+                n + 1
+            ));
+        }
+        let q = [vals[4], vals[5], vals[6], vals[7]];
+        let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+        if norm <= 1e-9 {
+            return Err(format!("line {}: zero quaternion", n + 1));
+        }
+        out.push(GtPose {
+            t: vals[0] * scale,
+            position: [vals[1], vals[2], vals[3]],
+            rotation_xyzw: q.map(|v| v / norm),
+        });
+    }
+    Ok(out)
+}
+
+/// Writes poses as TUM text (`t tx ty tz qx qy qz qw`, 9 decimals for seconds).
+pub fn write_tum(mut w: impl Write, poses: &[GtPose]) -> std::io::Result<()> {
+    writeln!(w, "# timestamp tx ty tz qx qy qz qw")?;
+    for p in poses {
+        let [x, y, z] = p.position;
+        let [qx, qy, qz, qw] = p.rotation_xyzw;
+        writeln!(
+            w,
+            "{:.9} {x:.9} {y:.9} {z:.9} {qx:.9} {qy:.9} {qz:.9} {qw:.9}",
+            p.t
+        )?;
+    }
+    Ok(())
+}
+
+/// The poses as [`events::StampedPose`] (µs) for [`events::SourceInfo::ground_truth`].
+pub fn to_stamped(poses: &[GtPose]) -> Vec<events::StampedPose> {
+    poses
+        .iter()
+        .map(|p| events::StampedPose {
+            t: events::SensorTime((p.t * 1e6).round() as i64),
+            pose: events::Pose {
+                translation: p.position,
+                rotation_xyzw: p.rotation_xyzw,
+            },
+        })
+        .collect()
+}
+
+fn to_matrix(p: &GtPose) -> Matrix4<f64> {
+    let [x, y, z, w] = p.rotation_xyzw;
+    let q = UnitQuaternion::from_quaternion(Quaternion::new(w, x, y, z));
+    let mut m = Matrix4::identity();
+    m.fixed_view_mut::<3, 3>(0, 0)
+        .copy_from(q.to_rotation_matrix().matrix());
+    m.fixed_view_mut::<3, 1>(0, 3)
+        .copy_from(&Vector3::from(p.position));
+    m
+}
+
+fn from_matrix(t: f64, m: &Matrix4<f64>) -> GtPose {
+    let r: Matrix3<f64> = m.fixed_view::<3, 3>(0, 0).into_owned();
+    let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
+    let mut c = q.coords; // (x, y, z, w)
+    if c[3] < 0.0 {
+        c = -c; // scalar part non-negative, a canonical sign
+    }
+    GtPose {
+        t,
+        position: [m[(0, 3)], m[(1, 3)], m[(2, 3)]],
+        rotation_xyzw: [c[0], c[1], c[2], c[3]],
+    }
+}
+
+/// `D · T · D⁻¹` for a diagonal rotation `D` (its own inverse): re-expresses a trajectory given
+/// in body axes in camera axes.
+fn conjugate_diag(p: &GtPose, d: [f64; 3]) -> GtPose {
+    let dm = Matrix4::from_diagonal(&nalgebra::Vector4::new(d[0], d[1], d[2], 1.0));
+    from_matrix(p.t, &(dm * to_matrix(p) * dm))
+}
+
+fn load_matrices(
+    dataset: Dataset,
+    path: &Path,
+    poses: &str,
+    stamps: &str,
+    t_scale: f64,
+    invert: bool,
+) -> Result<Vec<GtPose>> {
+    let file = h5::open_file(path, Some(dataset))?;
+    let shape = h5::shape(&file, path, dataset, poses)?;
+    if shape.len() != 3 || shape[1] != 4 || shape[2] != 4 {
+        return Err(err(
+            dataset,
+            path,
+            format!("`{poses}` has shape {shape:?}, expected (N, 4, 4)"),
+        ));
+    }
+    let m = h5::read_all_f64(&file, path, dataset, poses)?;
+    let ts = h5::read_all_f64(&file, path, dataset, stamps)?;
+    if ts.len() != shape[0] {
+        return Err(err(
+            dataset,
+            path,
+            format!("{} poses but {} stamps in `{stamps}`", shape[0], ts.len()),
+        ));
+    }
+    let mut out = Vec::with_capacity(ts.len());
+    for (i, t) in ts.iter().enumerate() {
+        let mut mat = Matrix4::from_row_slice(&m[16 * i..16 * i + 16]);
+        if !mat.iter().all(|v| v.is_finite()) {
+            continue; // MVSEC marks lost tracking with NaN
+        }
+        if invert {
+            mat = match mat.try_inverse() {
+                Some(inv) => inv,
+                None => return Err(err(dataset, path, format!("pose {i} is singular"))),
+            };
+        }
+        out.push(from_matrix(t * t_scale, &mat));
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn dsec_conjugation_swaps_the_sign_of_x_and_y() {
+        // A body-frame step forward (z) and left (x body = left) becomes camera z and −x.
+        let p = GtPose {
+            t: 1.0,
+            position: [1.0, 2.0, 3.0],
+            rotation_xyzw: [0.0, 0.0, 0.0, 1.0],
+        };
+        let c = conjugate_diag(&p, [-1.0, -1.0, 1.0]);
+        assert_eq!(c.position, [-1.0, -2.0, 3.0]);
+        // A rotation about body x becomes one about camera −x: the quaternion's x flips.
+        let a = 0.3f64;
+        let p = GtPose {
+            t: 0.0,
+            position: [0.0; 3],
+            rotation_xyzw: [(a / 2.0).sin(), 0.0, 0.0, (a / 2.0).cos()],
+        };
+        let c = conjugate_diag(&p, [-1.0, -1.0, 1.0]);
+        assert!((c.rotation_xyzw[0] + (a / 2.0).sin()).abs() < 1e-12);
+        assert!((c.rotation_xyzw[3] - (a / 2.0).cos()).abs() < 1e-12);
+    }
+
+    #[test]
+    fn tum_rejects_a_bad_line_after_the_first_pose() {
+        let t = "# c\nheader line\n1 0 0 0 0 0 0 1\n2 0 0 0 0 0 1\n";
+        let e = parse_tum(t, 1.0).unwrap_err();
+        assert!(e.contains("line 4"), "{e}");
+        assert_eq!(parse_tum("1 0 0 0 0 0 0 1\n", 1.0).unwrap().len(), 1);
+    }
+}

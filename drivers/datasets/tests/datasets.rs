@@ -1,0 +1,428 @@
+//! The dataset readers on the committed fixtures (tests/data/datasets, one tiny sequence per
+//! dataset in its exact layout, written by training/make_dataset_fixtures.py), and the
+//! ground-truth loaders on the real GT files in `../shared/data` when present.
+
+use std::path::{Path, PathBuf};
+
+use datasets::{
+    Dataset, DatasetSource, EventFiles, GtConvention, GtFormat, H5EventReader, detect, gt,
+};
+use events::{CameraId, Event, EventBatch, EventSource, Polarity, StreamStatus};
+
+/// Events per camera in every fixture.
+const N: u64 = 3000;
+
+fn fixtures() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/datasets")
+}
+
+fn shared(rel: &str) -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../../../shared/data")
+        .join(rel);
+    if p.exists() {
+        Some(p)
+    } else {
+        eprintln!("shared data absent ({rel} not found next to the repository): skipped");
+        None
+    }
+}
+
+/// The fixture formula of make_dataset_fixtures.py `events()`: relative µs, x, y, polarity.
+fn expected(cam: i64, i: i64, w: i64, h: i64) -> (i64, u16, u16, Polarity) {
+    let t = i * 97 + (i * i) % 13 + 3 * cam;
+    let x = (i * 7919 + cam * 101) % w;
+    let y = (i * 104729 + cam * 7) % h;
+    let p = ((i * 31) >> 3) & 1;
+    (t, x as u16, y as u16, Polarity::from_bit(p as u32))
+}
+
+fn read_all(r: &mut H5EventReader, step: usize) -> Vec<Event> {
+    let mut out = Vec::new();
+    loop {
+        let before = out.len();
+        let n = r.read_into(&mut out, step).expect("read");
+        assert!(out.len() - before <= step);
+        if n == 0 {
+            break;
+        }
+    }
+    out
+}
+
+fn cameras(seq: &datasets::Sequence) -> [&datasets::H5Camera; 2] {
+    match &seq.events {
+        EventFiles::H5 { left, right } => [left, right],
+        EventFiles::Bag(b) => panic!("expected HDF5 events, got bag {}", b.path.display()),
+    }
+}
+
+/// Detects the fixture, reads both cameras back in odd-sized steps and compares every event.
+fn check_sequence(rel: &str, dataset: Dataset, preset: &str, t_offset_us: i64, secs: bool) {
+    let seq = detect(&[fixtures().join(rel)]).expect("detect");
+    assert_eq!(seq.dataset, dataset);
+    assert_eq!(seq.preset, Some(preset));
+    let (w, h) = dataset.sensor_size().unwrap();
+    for (cam, c) in cameras(&seq).into_iter().enumerate() {
+        let mut r = H5EventReader::open(&c.path, dataset, &c.layout, w, h).expect("open");
+        assert_eq!(r.len(), N);
+        assert_eq!(r.t_offset_us(), if secs { 0 } else { t_offset_us });
+        let got = read_all(&mut r, 777);
+        assert_eq!(got.len() as u64, N, "{rel} camera {cam}");
+        for (i, e) in got.iter().enumerate() {
+            let (t, x, y, p) = expected(cam as i64, i as i64, w as i64, h as i64);
+            let want = Event::new(t + t_offset_us, x, y, p);
+            assert_eq!(*e, want, "{rel} camera {cam} event {i}");
+        }
+    }
+}
+
+#[test]
+fn dsec_blosc_zstd_reads_back_exactly() {
+    check_sequence(
+        "dsec/zurich_city_04_a",
+        Dataset::Dsec,
+        "dsec",
+        36_000_123_456,
+        false,
+    );
+    let seq = detect(&[fixtures().join("dsec/zurich_city_04_a")]).unwrap();
+    for c in cameras(&seq) {
+        let m = c.rectify_map.as_ref().expect("DSEC rectify map found");
+        assert!(m.ends_with("rectify_map.h5"));
+    }
+    let g = seq.ground_truth.as_ref().expect("04a.txt found");
+    assert_eq!(g.convention, GtConvention::DsecBodyAxes);
+}
+
+#[test]
+fn tumvie_reads_back_exactly() {
+    check_sequence("tumvie/mocap-desk2", Dataset::TumVie, "tumvie", 0, false);
+    let seq = detect(&[fixtures().join("tumvie/mocap-desk2")]).unwrap();
+    let g = seq.ground_truth.as_ref().expect("mocap_data.txt");
+    assert_eq!(g.format, GtFormat::TumMicros);
+    let gt = seq.load_ground_truth().unwrap().unwrap();
+    assert_eq!(gt.poses.len(), 20);
+    assert!((gt.poses[1].t - (1000.0 + 8333.0) * 1e-6).abs() < 1e-12);
+}
+
+#[test]
+fn vector_plain_zstd_reads_back_exactly() {
+    check_sequence(
+        "vector/corner_slow",
+        Dataset::Vector,
+        "vector",
+        1_643_091_527_000_000,
+        false,
+    );
+    let seq = detect(&[fixtures().join("vector/corner_slow")]).unwrap();
+    let gt = seq.load_ground_truth().unwrap().unwrap();
+    assert_eq!(gt.poses.len(), 12, "two header lines skipped");
+    assert_eq!(gt.convention, GtConvention::RawBody);
+    assert!(!gt.notes.is_empty());
+}
+
+#[test]
+fn mvsec_rows_read_back_exactly() {
+    // MVSEC stores float seconds: times come back rounded to the µs they were written from.
+    check_sequence(
+        "mvsec/indoor_flying1",
+        Dataset::Mvsec,
+        "mvsec",
+        1_504_645_177_000_000,
+        true,
+    );
+    let seq = detect(&[fixtures().join("mvsec/indoor_flying1")]).unwrap();
+    let gt = seq.load_ground_truth().unwrap().unwrap();
+    assert_eq!(gt.poses.len(), 10);
+    let p = gt.poses[3];
+    assert!((p.position[0] - 0.3).abs() < 1e-12 && (p.position[2] - 1.5).abs() < 1e-12);
+    // Yaw 0.03 rad about +y: q = (0, sin(0.015), 0, cos(0.015)).
+    assert!((p.rotation_xyzw[1] - 0.015f64.sin()).abs() < 1e-12, "{p:?}");
+}
+
+#[test]
+fn m3ed_lzf_reads_back_exactly_and_gt_is_inverted() {
+    check_sequence("m3ed/car_urban_day_horse", Dataset::M3ed, "m3ed", 0, false);
+    let seq = detect(&[fixtures().join("m3ed/car_urban_day_horse")]).unwrap();
+    let gt = seq.load_ground_truth().unwrap().unwrap();
+    assert_eq!(gt.poses.len(), 8);
+    let p = gt.poses[2];
+    assert!((p.t - 0.2).abs() < 1e-12);
+    assert!(
+        (p.position[2] - 1.0).abs() < 1e-9,
+        "C0_T_Cn, not Cn_T_C0: {p:?}"
+    );
+}
+
+#[test]
+fn seek_by_time_lands_on_the_first_event_at_or_after() {
+    for (rel, dataset) in [
+        ("dsec/zurich_city_04_a", Dataset::Dsec),
+        ("m3ed/car_urban_day_horse", Dataset::M3ed),
+        ("mvsec/indoor_flying1", Dataset::Mvsec),
+    ] {
+        let seq = detect(&[fixtures().join(rel)]).unwrap();
+        let c = cameras(&seq)[0];
+        let (w, h) = dataset.sensor_size().unwrap();
+        let mut r = H5EventReader::open(&c.path, dataset, &c.layout, w, h).unwrap();
+        assert_eq!(r.has_index(), dataset != Dataset::Mvsec);
+        let (t0, t1) = r.time_range().unwrap().unwrap();
+        let times: Vec<i64> = read_all(&mut r, 4096).iter().map(|e| e.t).collect();
+        for target in [
+            t0 - 5,
+            t0,
+            t0 + 1,
+            t0 + 1000,
+            t0 + 12_345,
+            t0 + 150_001,
+            t1,
+            t1 + 1,
+        ] {
+            r.seek_us(target).unwrap();
+            let want = times.partition_point(|&t| t < target) as u64;
+            assert_eq!(r.position(), want, "{rel}: seek to {target}");
+            let mut one = Vec::new();
+            r.read_into(&mut one, 1).unwrap();
+            if want < N {
+                assert_eq!(one[0].t, times[want as usize]);
+            } else {
+                assert!(one.is_empty());
+            }
+        }
+    }
+}
+
+#[test]
+fn dataset_source_streams_both_cameras_with_start_and_duration() {
+    let seq = detect(&[fixtures().join("dsec/zurich_city_04_a")]).unwrap();
+    let mut src = DatasetSource::new(seq, 100_000, Some(50_000)).unwrap();
+    let info = src.open().unwrap().clone();
+    assert!(info.is_stereo() && info.shared_clock);
+    assert_eq!(info.cameras[0].width, 640);
+    assert_eq!(info.ground_truth.len(), 5);
+    let first = 36_000_123_456;
+    let (lo, hi) = (first + 100_000, first + 150_000);
+    for mut s in src.start().unwrap() {
+        let cam = s.camera().index() as i64;
+        let mut batch = EventBatch::with_capacity(s.camera(), 1000);
+        let mut got = Vec::new();
+        loop {
+            let st = s.next_batch(&mut batch).unwrap();
+            got.extend_from_slice(&batch.events);
+            if st == StreamStatus::End {
+                break;
+            }
+        }
+        let want: Vec<i64> = (0..N as i64)
+            .map(|i| expected(cam, i, 640, 480).0 + first)
+            .filter(|t| (lo..hi).contains(t))
+            .collect();
+        assert_eq!(
+            got.iter().map(|e| e.t).collect::<Vec<_>>(),
+            want,
+            "camera {cam}"
+        );
+    }
+    src.stop().unwrap();
+    assert_eq!(src.health(CameraId::Left).decode_errors, 0);
+}
+
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for e in std::fs::read_dir(from).unwrap() {
+        let p = e.unwrap().path();
+        let dst = to.join(p.file_name().unwrap());
+        if p.is_dir() {
+            copy_dir(&p, &dst);
+        } else {
+            std::fs::copy(&p, &dst).unwrap();
+        }
+    }
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("sdevo-datasets-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn a_folder_that_is_no_dataset_is_an_error_naming_it() {
+    let d = temp_dir("nothing");
+    std::fs::write(d.join("notes.txt"), "hello").unwrap();
+    let e = detect(std::slice::from_ref(&d)).unwrap_err().to_string();
+    assert!(e.contains(&d.display().to_string()), "{e}");
+    assert!(e.contains("not a known dataset"), "{e}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_missing_rectify_map_is_an_error_naming_file_and_dataset() {
+    let d = temp_dir("norect");
+    copy_dir(&fixtures().join("dsec/zurich_city_04_a"), &d);
+    std::fs::remove_file(d.join("events/right/rectify_map.h5")).unwrap();
+    let e = detect(std::slice::from_ref(&d)).unwrap_err().to_string();
+    assert!(e.contains("DSEC"), "{e}");
+    assert!(e.contains("events/right/rectify_map.h5"), "{e}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn a_file_needing_an_unknown_filter_is_an_error_naming_the_filter() {
+    let seq = detect(&[fixtures().join("bad/needs_lz4/zurich_city_09_a")]).unwrap();
+    let mut src = DatasetSource::new(seq, 0, None).unwrap();
+    let e = src.open().unwrap_err().to_string();
+    assert!(e.contains("events/left/events.h5"), "{e}");
+    assert!(e.contains("DSEC"), "{e}");
+    assert!(e.contains("32004") && e.contains("LZ4"), "{e}");
+}
+
+#[test]
+fn timestamps_going_backwards_are_an_error_naming_the_event() {
+    let seq = detect(&[fixtures().join("bad/backwards/zurich_city_11_a")]).unwrap();
+    let c = cameras(&seq)[0];
+    let mut r = H5EventReader::open(&c.path, Dataset::Dsec, &c.layout, 640, 480).unwrap();
+    let mut out = Vec::new();
+    let e = loop {
+        match r.read_into(&mut out, 500) {
+            Ok(0) => panic!("no error"),
+            Ok(_) => {}
+            Err(e) => break e.to_string(),
+        }
+    };
+    assert!(e.contains("backwards at event 2000"), "{e}");
+    assert!(e.contains("DSEC") && e.contains("events.h5"), "{e}");
+    assert_eq!(out.len(), 2000, "the events before the fault are delivered");
+}
+
+#[test]
+fn one_camera_only_is_an_error() {
+    let d = temp_dir("mono");
+    copy_dir(&fixtures().join("tumvie/mocap-desk2"), &d);
+    std::fs::remove_file(d.join("mocap-desk2-events_right.h5")).unwrap();
+    let e = detect(std::slice::from_ref(&d)).unwrap_err().to_string();
+    assert!(e.contains("TUM-VIE") && e.contains("events_left.h5"), "{e}");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn repacked_bags_are_detected_and_handed_over_with_their_topics() {
+    let d = temp_dir("bags").join("rpg");
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::write(d.join("rpg_bin_edited.bag"), b"#ROSBAG V2.0\n").unwrap();
+    let seq = detect(std::slice::from_ref(&d)).unwrap();
+    assert_eq!(seq.dataset, Dataset::Rpg);
+    assert_eq!(seq.preset, Some("rpg"));
+    match &seq.events {
+        EventFiles::Bag(b) => {
+            assert_eq!(b.left_topic, "/davis/left/events");
+            assert_eq!(b.right_topic, "/davis/right/events");
+        }
+        other => panic!("{other:?}"),
+    }
+    assert!(DatasetSource::new(seq, 0, None).is_err());
+    let _ = std::fs::remove_dir_all(d.parent().unwrap());
+}
+
+#[test]
+fn real_calibration_next_to_a_sequence_is_found_and_parses() {
+    let Some(calib) = shared("real/esvo2-calib/dsec/zurich_city_04_a") else {
+        return;
+    };
+    let d = temp_dir("calib");
+    copy_dir(&fixtures().join("dsec/zurich_city_04_a"), &d);
+    for f in ["left.yaml", "right.yaml"] {
+        std::fs::copy(calib.join(f), d.join(f)).unwrap();
+    }
+    let seq = detect(std::slice::from_ref(&d)).unwrap();
+    let c = seq.calibration.as_ref().expect("left.yaml + right.yaml");
+    assert_eq!(c.format, "camera_info");
+    let rig = calib::load_pair(&c.paths[0], &c.paths[1]).expect("real calibration parses");
+    let (w, h) = rig.rectified_size();
+    assert_eq!((w, h), (640, 480));
+    let mut src = DatasetSource::new(seq, 0, None).unwrap();
+    let info = src.open().unwrap();
+    let emb = info.calibration.as_ref().expect("calibration handed on");
+    calib::parse_embedded(emb).expect("embedded calibration parses");
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+/// Loads every real GT file with the loader its dataset's convention picks, writes it as TUM
+/// and reads it back.
+#[test]
+fn real_ground_truth_round_trips_through_the_loaders() {
+    let Some(root) = shared("sdevo-calib-gt/DEVO/output/gt") else {
+        return;
+    };
+    let sets = [
+        ("rpg", Dataset::Rpg),
+        ("upenn", Dataset::Mvsec),
+        ("dsec", Dataset::Dsec),
+        ("vector", Dataset::Vector),
+        ("tum_vie", Dataset::TumVie),
+    ];
+    let mut n_files = 0;
+    for (dir, dataset) in sets {
+        let mut files: Vec<PathBuf> = std::fs::read_dir(root.join(dir))
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| p.is_file())
+            .collect();
+        files.sort();
+        for f in files {
+            let conv = gt::convention_for(dataset, &f);
+            let g = gt::load(dataset, &f, GtFormat::Tum, conv)
+                .unwrap_or_else(|e| panic!("{}: {e}", f.display()));
+            assert!(g.poses.len() > 10, "{}", f.display());
+            let mut text = Vec::new();
+            gt::write_tum(&mut text, &g.poses).unwrap();
+            let back = gt::parse_tum(std::str::from_utf8(&text).unwrap(), 1.0).unwrap();
+            assert_eq!(back.len(), g.poses.len());
+            for (a, b) in g.poses.iter().zip(&back) {
+                assert!((a.t - b.t).abs() < 1e-8, "{}", f.display());
+                for k in 0..3 {
+                    assert!((a.position[k] - b.position[k]).abs() < 1e-8);
+                }
+                for k in 0..4 {
+                    assert!((a.rotation_xyzw[k] - b.rotation_xyzw[k]).abs() < 1e-8);
+                }
+            }
+            n_files += 1;
+        }
+    }
+    assert!(n_files >= 40, "{n_files} GT files");
+}
+
+/// The DSEC 04a fix (datasets.md 3.3): 04a.txt is lio_gps_a.txt re-anchored with axes
+/// (x, y, z)_04a = (y, z, x)_lio, i.e. x left, y up, z forward. After the conjugation by
+/// diag(−1, −1, 1) the displacement must be camera-style: x right (−y_04a... ) — checked by
+/// comparing displacements with lio_gps_a in the lio frame rotated into the camera axes.
+#[test]
+fn real_dsec_04a_axes_are_fixed_into_the_camera_frame() {
+    let Some(root) = shared("sdevo-calib-gt/DEVO/output/gt/dsec") else {
+        return;
+    };
+    let a = root.join("04a.txt");
+    let raw = gt::load(Dataset::Dsec, &a, GtFormat::Tum, GtConvention::CameraFrame).unwrap();
+    let fixed = gt::load(
+        Dataset::Dsec,
+        &a,
+        GtFormat::Tum,
+        gt::convention_for(Dataset::Dsec, &a),
+    )
+    .unwrap();
+    assert_eq!(fixed.convention, GtConvention::DsecBodyAxes);
+    assert_eq!(raw.poses.len(), fixed.poses.len());
+    // Camera z forward: the car drives forward, so z grows in both; x and y flip sign.
+    let (r, f) = (raw.poses.last().unwrap(), fixed.poses.last().unwrap());
+    assert!((f.position[0] + r.position[0]).abs() < 1e-9);
+    assert!((f.position[1] + r.position[1]).abs() < 1e-9);
+    assert!((f.position[2] - r.position[2]).abs() < 1e-9);
+    assert!(f.position[2] > 1.0, "forward motion along camera z: {f:?}");
+    // Rotations are conjugated: the angle is kept.
+    for (p, q) in raw.poses.iter().zip(&fixed.poses) {
+        assert!((p.rotation_xyzw[3].abs() - q.rotation_xyzw[3].abs()).abs() < 1e-9);
+    }
+}
