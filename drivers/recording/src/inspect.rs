@@ -91,8 +91,8 @@ pub fn inspect(
     inspect_scanner(Scanner::open(path)?, bytes, digest, progress)
 }
 
-/// [`inspect`] for a Prophesee RAW or ECD text file: one camera, topic `raw`; a RAW header's
-/// fields go into the `raw_header` metadata entry.
+/// [`inspect`] for a Prophesee RAW or DAT, AEDAT 4 or ECD text file: one camera, topic `raw`;
+/// the header's fields go into the `raw_header` metadata entry.
 fn inspect_raw(
     path: &Path,
     bytes: u64,
@@ -116,12 +116,7 @@ fn inspect_raw(
     file.read_exact(&mut skip).map_err(io)?;
     let mut s = TopicSummary {
         topic: crate::rawfile::RawInfo::TOPIC.to_string(),
-        type_name: if info.header.is_some() {
-            "prophesee/raw"
-        } else {
-            "ecd/text"
-        }
-        .to_string(),
+        type_name: info.type_name().to_string(),
         messages: 0,
         encoding: Some(info.encoding_name().to_string()),
         width: info.size.0 as u32,
@@ -165,7 +160,7 @@ fn inspect_raw(
     s.decode_errors = dec.errors();
     s.sha256_canonical = hasher.map(|h| h.finalize().iter().map(|b| format!("{b:02x}")).collect());
     let mut metadata = BTreeMap::new();
-    let mut fields: BTreeMap<String, String> = info.fields().iter().cloned().collect();
+    let mut fields: BTreeMap<String, String> = info.fields().into_iter().collect();
     if info.size_inferred {
         fields.insert(
             "sdevo.geometry_inferred".to_string(),

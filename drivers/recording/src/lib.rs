@@ -1,8 +1,11 @@
-//! Recordings: rosbag2-compatible MCAP writing and reading (ROS 2 CDR), ROS 1 bag reading, and
+//! Recordings: rosbag2-compatible MCAP writing and reading (ROS 2 CDR), ROS 1 bag and rosbag2
+//! sqlite3 reading, single-stream event files (Prophesee RAW and DAT, AEDAT 4, ECD text), and
 //! the replay driver that plays any of them through [`events::EventSource`].
 #![warn(missing_docs)]
 
+pub mod aedat;
 pub mod cdr;
+pub mod db3;
 pub mod ecd;
 pub mod inspect;
 pub mod packets;

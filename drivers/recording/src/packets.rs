@@ -4,10 +4,19 @@ use events::EventBatch;
 use formats::Decoder;
 
 use crate::read::{Serialization, TopicInfo};
-use crate::ros2::{EventPacket, event_packet_from_ros1};
+use crate::ros2::{
+    EventPacket, event_array_from_ros1, event_packet_from_ros1, is_event_array_type,
+};
 
-/// Parses a stored `EventPacket` message according to its topic's serialisation.
+/// Parses a stored `EventPacket` message according to its topic's serialisation (a ROS 1
+/// EventArray becomes a packet of encoding `event_array`).
 pub fn parse_packet<'a>(topic: &TopicInfo, data: &'a [u8]) -> Result<EventPacket<'a>, String> {
+    if is_event_array_type(&topic.type_name) {
+        return match topic.serialization {
+            Serialization::Ros1 => event_array_from_ros1(data).map_err(|e| e.to_string()),
+            _ => Err("EventArray messages are read from ROS 1 bags only".to_string()),
+        };
+    }
     match topic.serialization {
         Serialization::Cdr => EventPacket::from_cdr(data).map_err(|e| e.to_string()),
         Serialization::Ros1 => event_packet_from_ros1(data).map_err(|e| e.to_string()),

@@ -1,6 +1,8 @@
 //! Single-stream event files as a replay source and for `sdevo info`: Prophesee RAW (`.raw`: a
 //! `% key value` header, then the camera's words; the header tells the encoding, EVT 2.0, 2.1
-//! or 3.0, and usually the geometry) and the Event Camera Dataset's text (`t x y p` lines).
+//! or 3.0, and usually the geometry), Prophesee DAT (`.dat`: a `%` header, then 8-byte CD
+//! records), AEDAT 4.0 (`.aedat4`, its first polarity stream) and the Event Camera Dataset's
+//! text (`t x y p` lines).
 //! A file without geometry (ECD text, old Gen3 RAW files) gets the smallest common sensor size
 //! that holds the events at its start.
 
@@ -26,14 +28,23 @@ const KNOWN_SENSORS: [(u16, u16); 6] = [
     (2048, 2048),
 ];
 
-/// Whether `path` is a RAW file (starts with a `% ` header line) or ECD text (its first line
-/// parses as `t x y p`).
+/// Whether `path` is a RAW or DAT file (starts with a `% ` header line, or is named `.dat`),
+/// an AEDAT 4 file or ECD text (its first line parses as `t x y p`).
 pub fn is_stream_file(path: &Path) -> bool {
     let mut head = Vec::with_capacity(512);
     let ok = File::open(path)
         .and_then(|f| f.take(512).read_to_end(&mut head))
         .is_ok();
-    ok && (head.starts_with(b"% ") || crate::ecd::looks_like_ecd(&head))
+    ok && (head.starts_with(b"% ")
+        || head.starts_with(crate::aedat::MAGIC)
+        || is_dat_name(path)
+        || crate::ecd::looks_like_ecd(&head))
+}
+
+/// Whether the file name ends in `.dat` (any case): DAT and RAW headers look alike.
+fn is_dat_name(path: &Path) -> bool {
+    path.extension()
+        .is_some_and(|e| e.eq_ignore_ascii_case("dat"))
 }
 
 fn io_err(path: &Path, source: std::io::Error) -> SourceError {
@@ -54,8 +65,12 @@ fn format_err(path: &Path, at: impl Into<String>, reason: impl Into<String>) -> 
 /// What the start of a RAW or ECD text file says.
 #[derive(Clone, Debug)]
 pub struct RawInfo {
-    /// The parsed RAW header; `None` for ECD text.
+    /// The parsed RAW header; `None` for the other kinds.
     pub header: Option<RawHeader>,
+    /// The parsed DAT header, for a DAT file.
+    pub dat: Option<formats::dat::DatHeader>,
+    /// The parsed AEDAT 4 header, for an AEDAT 4 file.
+    pub aedat: Option<crate::aedat::AedatHeader>,
     /// Byte offset of the first event.
     pub payload_offset: usize,
     /// Sensor width and height (from the header, or inferred).
@@ -69,6 +84,17 @@ pub struct RawInfo {
 impl RawInfo {
     /// A decoder for the payload, sized to [`RawInfo::size`].
     pub fn decoder(&self) -> Result<Box<dyn Decoder>, formats::DecoderError> {
+        if let Some(d) = &self.dat {
+            let v = d.version;
+            return Ok(Box::new(formats::dat::DatDecoder::new(
+                self.size.0,
+                self.size.1,
+                v,
+            )));
+        }
+        if let Some(a) = &self.aedat {
+            return Ok(Box::new(crate::aedat::AedatDecoder::new(a)));
+        }
         match &self.header {
             Some(h) => {
                 let mut header = h.clone();
@@ -82,16 +108,45 @@ impl RawInfo {
         }
     }
 
-    /// The payload encoding's name (`evt3`, `evt2`, `evt21`, or `ecd_text`).
+    /// The payload encoding's name (`evt3`, `evt2`, `evt21`, `dat`, `aedat4` or `ecd_text`).
     pub fn encoding_name(&self) -> &'static str {
+        if self.dat.is_some() {
+            return "dat";
+        }
+        if self.aedat.is_some() {
+            return "aedat4";
+        }
         self.header
             .as_ref()
             .map_or("ecd_text", |h| h.encoding.name())
     }
 
-    /// The header's `key value` fields (none for ECD text).
-    pub fn fields(&self) -> &[(String, String)] {
-        self.header.as_ref().map_or(&[], |h| &h.fields)
+    /// What kind of file it is, as a type name (`prophesee/raw`, `prophesee/dat`,
+    /// `inivation/aedat4`, `ecd/text`).
+    pub fn type_name(&self) -> &'static str {
+        match (&self.header, &self.dat, &self.aedat) {
+            (Some(_), _, _) => "prophesee/raw",
+            (_, Some(_), _) => "prophesee/dat",
+            (_, _, Some(_)) => "inivation/aedat4",
+            _ => "ecd/text",
+        }
+    }
+
+    /// The header's `key value` fields (none for ECD text; AEDAT 4: the event stream's
+    /// `source` and `stream`).
+    pub fn fields(&self) -> Vec<(String, String)> {
+        if let Some(d) = &self.dat {
+            return d.fields.clone();
+        }
+        if let Some(s) = self.aedat.as_ref().and_then(|a| a.event_stream()) {
+            return vec![
+                ("source".to_string(), s.source.clone()),
+                ("stream".to_string(), s.id.to_string()),
+            ];
+        }
+        self.header
+            .as_ref()
+            .map_or(Vec::new(), |h| h.fields.clone())
     }
 
     /// A field of the RAW header.
@@ -111,7 +166,32 @@ pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
         .take(CHUNK as u64)
         .read_to_end(&mut head)
         .map_err(|e| io_err(path, e))?;
-    let (header, payload_offset, mut dec): (_, _, Box<dyn Decoder>) = if head.starts_with(b"% ") {
+    let (mut dat, mut aedat, mut known) = (None, None, None);
+    let (header, payload_offset, mut dec): (_, _, Box<dyn Decoder>) = if head
+        .starts_with(crate::aedat::MAGIC)
+    {
+        let h = crate::aedat::parse_header(&head).map_err(|e| format_err(path, "header", e))?;
+        let Some(stream) = h.event_stream() else {
+            return Err(format_err(
+                path,
+                "header",
+                "no polarity-event (EVTS) stream in the AEDAT 4 description",
+            ));
+        };
+        known = stream.size.filter(|&(w, h)| w > 0 && h > 0);
+        let dec = Box::new(crate::aedat::AedatDecoder::new(&h));
+        let offset = h.payload_offset;
+        aedat = Some(h);
+        (None, offset, dec)
+    } else if is_dat_name(path) {
+        let h = formats::dat::parse_dat_header(&head)
+            .map_err(|e| format_err(path, "header", e.to_string()))?;
+        known = h.geometry;
+        let dec = Box::new(h.decoder());
+        let offset = h.payload_offset;
+        dat = Some(h);
+        (None, offset, dec)
+    } else if head.starts_with(b"% ") {
         let header = parse_header(&head).map_err(|e| format_err(path, "header", e.to_string()))?;
         let dec = header
             .decoder()
@@ -140,7 +220,7 @@ pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
             max_y = max_y.max(e.y);
         }
     }
-    let (size, size_inferred) = match header.as_ref().and_then(|h| h.geometry) {
+    let (size, size_inferred) = match header.as_ref().and_then(|h| h.geometry).or(known) {
         Some(g) => (g, false),
         None => {
             let fit = KNOWN_SENSORS
@@ -155,6 +235,8 @@ pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
     };
     Ok(RawInfo {
         header,
+        dat,
+        aedat,
         payload_offset,
         size,
         size_inferred,

@@ -71,7 +71,7 @@ pub enum ReadError {
         source: std::io::Error,
     },
     /// The file is not in a format sdevo reads.
-    #[error("{path}: not an MCAP file or ROS 1 bag (starts with {magic:?})")]
+    #[error("{path}: not an MCAP file, ROS 1 bag or rosbag2 sqlite3 file (starts with {magic:?})")]
     UnknownFormat {
         /// The file.
         path: PathBuf,
@@ -112,6 +112,8 @@ pub enum Scanner {
     Mcap(McapScanner),
     /// A ROS 1 bag.
     Bag(BagScanner),
+    /// A rosbag2 sqlite3 file.
+    Db3(crate::db3::Db3Scanner),
 }
 
 impl Scanner {
@@ -121,8 +123,14 @@ impl Scanner {
             path: path.to_path_buf(),
             source,
         };
-        let file = File::open(path).map_err(io)?;
-        Scanner::from_reader(path, Box::new(file))
+        let mut file = File::open(path).map_err(io)?;
+        let mut magic = [0u8; 16];
+        let n = read_full(&mut file, &mut magic).map_err(io)?;
+        if magic[..n] == *crate::db3::MAGIC {
+            return Ok(Scanner::Db3(crate::db3::Db3Scanner::open(path)?));
+        }
+        let head = std::io::Cursor::new(magic[..n].to_vec());
+        Scanner::from_reader(path, Box::new(head.chain(file)))
     }
 
     /// Reads from any byte stream; `name` is used in messages. The format is detected from the
@@ -152,6 +160,13 @@ impl Scanner {
             )))
         } else if magic[..n].starts_with(b"#ROSBAG V2.0\n") {
             Ok(Scanner::Bag(BagScanner::new(path, reader)))
+        } else if magic[..n].starts_with(b"SQLite format") {
+            // Random access is needed: a stream is read into memory (files use `open`).
+            Ok(Scanner::Db3(crate::db3::Db3Scanner::from_reader(
+                path,
+                &magic[..n],
+                reader,
+            )?))
         } else if n < 8
             && (b"\x89MCAP0\r\n".starts_with(&magic[..n])
                 || b"#ROSBAG V2.0\n".starts_with(&magic[..n]))
@@ -174,6 +189,7 @@ impl Scanner {
         match self {
             Scanner::Mcap(s) => s.next_with(f),
             Scanner::Bag(s) => s.next_with(f),
+            Scanner::Db3(s) => s.next_with(f),
         }
     }
 
@@ -182,6 +198,7 @@ impl Scanner {
         match self {
             Scanner::Mcap(s) => s.offset,
             Scanner::Bag(s) => s.offset,
+            Scanner::Db3(s) => s.offset,
         }
     }
 
@@ -190,6 +207,7 @@ impl Scanner {
         match self {
             Scanner::Mcap(s) => &s.path,
             Scanner::Bag(s) => &s.path,
+            Scanner::Db3(s) => s.path(),
         }
     }
 }
@@ -408,8 +426,8 @@ impl<'a> RecordReader<'a> {
     }
 }
 
-/// Streams a ROS 1 bag (format 2.0). Chunks must be uncompressed (`none`); bz2/lz4 chunks are
-/// reported as unsupported.
+/// Streams a ROS 1 bag (format 2.0). Chunks may be uncompressed (`none`) or `lz4` (LZ4 frames,
+/// as roslz4 writes them); `bz2` chunks are reported as unsupported.
 pub struct BagScanner {
     path: PathBuf,
     file: BufReader<Box<dyn Read + Send>>,
@@ -605,6 +623,23 @@ impl BagScanner {
             match fields.get(&b"op"[..]).and_then(|v| v.first().copied()) {
                 Some(OP_CHUNK) => {
                     let comp = fields.get(&b"compression"[..]).copied().unwrap_or(b"none");
+                    if comp == b"lz4" {
+                        // `size` is the uncompressed length: it bounds what is decompressed.
+                        let size = fields
+                            .get(&b"size"[..])
+                            .and_then(|v| le_u32(v))
+                            .unwrap_or(0) as u64;
+                        self.chunk.clear();
+                        let ok = lz4::Decoder::new(&self.data[..])
+                            .and_then(|d| d.take(size.min(1 << 30)).read_to_end(&mut self.chunk))
+                            .is_ok();
+                        if !ok || self.chunk.len() as u64 != size {
+                            self.done = true;
+                            return Err(self.corrupt("lz4 chunk does not decompress to its size"));
+                        }
+                        self.chunk_pos = 0;
+                        continue;
+                    }
                     if comp != b"none" {
                         self.done = true;
                         return Err(self.corrupt(format!(

@@ -1,9 +1,11 @@
 //! The replay driver (the design card's mock driver): plays a recording through
 //! [`EventSource`] so downstream code cannot tell it from a live rig.
 //!
-//! Accepted: MCAP files with `event_camera_msgs/msg/EventPacket` topics (ours, or recorded by
-//! the ROS 2 event-camera drivers, `ros2msg` or `ros2idl` schemas) and ROS 1 bags with
-//! `event_camera_msgs/EventPacket`. A stereo source is one file with two event topics or two
+//! Accepted: MCAP files and rosbag2 sqlite3 files with `event_camera_msgs/msg/EventPacket`
+//! topics (ours, or recorded by the ROS 2 event-camera drivers, `ros2msg` or `ros2idl`
+//! schemas), ROS 1 bags with `event_camera_msgs/EventPacket`, `dvs_msgs/EventArray` or
+//! `prophesee_event_msgs/EventArray`, and single-stream files (Prophesee RAW and DAT, AEDAT 4,
+//! ECD text). A stereo source is one file with two event topics or two
 //! files with one each. Left/right are taken from `--left/--right` topics, else from our
 //! metadata, else from topic names (`left`/`cam0`, `right`/`cam1`); a single topic is a
 //! monocular (left) source.
@@ -357,14 +359,25 @@ fn camera_info(
 ) -> CameraInfo {
     if let Some(raw) = &plan.raw {
         let field = |k: &str| raw.field(k).unwrap_or("").to_string();
-        let model = [field("sensor_name"), field("plugin_name")]
-            .into_iter()
-            .find(|s| !s.is_empty())
-            .unwrap_or_default();
+        let aedat_source = raw
+            .aedat
+            .as_ref()
+            .and_then(|a| a.event_stream())
+            .map(|s| s.source.clone());
+        let model = [
+            field("sensor_name"),
+            field("plugin_name"),
+            aedat_source.unwrap_or_default(),
+        ]
+        .into_iter()
+        .find(|s| !s.is_empty())
+        .unwrap_or_default();
         return CameraInfo {
             id,
-            vendor: if raw.header.is_some() {
+            vendor: if raw.header.is_some() || raw.dat.is_some() {
                 Vendor::Prophesee
+            } else if raw.aedat.is_some() {
+                Vendor::Inivation
             } else {
                 Vendor::Unknown
             },
@@ -385,6 +398,7 @@ fn camera_info(
         .unwrap_or(match plan.encoding.as_str() {
             "evt3" | "evt2" | "evt21" | "mono" => Vendor::Prophesee,
             "libcaer" | "libcaer_cmp" => Vendor::Inivation,
+            "event_array" if plan.topic.type_name.starts_with("prophesee") => Vendor::Prophesee,
             _ => Vendor::Unknown,
         });
     CameraInfo {
@@ -435,12 +449,7 @@ impl EventSource for ReplaySource {
                 };
                 let topic = TopicInfo {
                     topic: crate::rawfile::RawInfo::TOPIC.to_string(),
-                    type_name: if info.header.is_some() {
-                        "prophesee/raw"
-                    } else {
-                        "ecd/text"
-                    }
-                    .to_string(),
+                    type_name: info.type_name().to_string(),
                     schema_encoding: String::new(),
                     schema: String::new(),
                     serialization: crate::read::Serialization::Other,

@@ -76,6 +76,30 @@ pub fn check_event_packet_schema(
         .into_iter()
         .map(|(t, n)| (normalise_type(&t), n))
         .collect();
+    if is_event_array_type(name) {
+        let want = ["std_msgs/Header header", "uint32 height", "uint32 width"];
+        let ok = norm.len() == 4
+            && norm
+                .iter()
+                .zip(want)
+                .all(|((t, n), w)| format!("{t} {n}") == w)
+            && norm[3].0.ends_with("Event[]")
+            && norm[3].1 == "events";
+        if ok || fields_empty(&norm) {
+            return Ok(());
+        }
+        return Err(SchemaMismatch {
+            name: name.to_string(),
+            encoding: encoding.to_string(),
+            found: norm
+                .iter()
+                .map(|(t, n)| format!("{t} {n}"))
+                .collect::<Vec<_>>()
+                .join(", "),
+            expected: "std_msgs/Header header, uint32 height, uint32 width, Event[] events"
+                .to_string(),
+        });
+    }
     let ok = norm.len() == EVENT_PACKET_FIELDS.len()
         && norm
             .iter()
@@ -96,6 +120,11 @@ pub fn check_event_packet_schema(
                 .collect(),
         ),
     })
+}
+
+/// An unknown schema encoding gives no fields: nothing to check.
+fn fields_empty(norm: &[(String, String)]) -> bool {
+    norm.is_empty()
 }
 
 fn normalise_type(t: &str) -> String {
@@ -334,12 +363,69 @@ pub fn event_packet_from_ros1(buf: &[u8]) -> Result<EventPacket<'_>, CdrError> {
     })
 }
 
-/// Whether a stored type name is an `event_camera_msgs` EventPacket (ROS 1 or ROS 2 naming).
+/// Whether a stored type name is an event message sdevo decodes: an `event_camera_msgs`
+/// EventPacket (ROS 1 or ROS 2 naming) or a ROS 1 EventArray ([`is_event_array_type`]).
 pub fn is_event_packet_type(type_name: &str) -> bool {
     matches!(
         type_name,
         "event_camera_msgs/msg/EventPacket" | "event_camera_msgs/EventPacket"
+    ) || is_event_array_type(type_name)
+}
+
+/// Whether a stored type name is a ROS 1 `dvs_msgs/EventArray` or
+/// `prophesee_event_msgs/EventArray` (the same layout).
+pub fn is_event_array_type(type_name: &str) -> bool {
+    matches!(
+        type_name,
+        "dvs_msgs/EventArray" | "prophesee_event_msgs/EventArray"
     )
+}
+
+/// Decodes a ROS 1 `dvs_msgs/EventArray` (or `prophesee_event_msgs/EventArray`) as a packet of
+/// encoding `event_array`: `seq` is the header's, `time_base` 0 (every event carries its own
+/// absolute time), `events` the 13-byte records ([`formats::legacy`]).
+pub fn event_array_from_ros1(buf: &[u8]) -> Result<EventPacket<'_>, CdrError> {
+    let mut pos = 0usize;
+    let mut take = |n: usize, field: &'static str| -> Result<&[u8], CdrError> {
+        let end = pos
+            .checked_add(n)
+            .filter(|&e| e <= buf.len())
+            .ok_or(CdrError::Truncated {
+                field,
+                at: buf.len(),
+            })?;
+        let s = &buf[pos..end];
+        pos = end;
+        Ok(s)
+    };
+    let u32_at = |b: &[u8]| u32::from_le_bytes([b[0], b[1], b[2], b[3]]);
+    let seq = u32_at(take(4, "header.seq")?);
+    let sec = u32_at(take(4, "header.stamp.secs")?);
+    let nsec = u32_at(take(4, "header.stamp.nsecs")?);
+    let n = u32_at(take(4, "header.frame_id")?) as usize;
+    let frame_id = std::str::from_utf8(take(n, "header.frame_id")?)
+        .map_err(|_| CdrError::BadString("header.frame_id"))?;
+    let height = u32_at(take(4, "height")?);
+    let width = u32_at(take(4, "width")?);
+    let n = u32_at(take(4, "events")?) as usize;
+    let bytes = n
+        .checked_mul(formats::legacy::EVENT_ARRAY_RECORD)
+        .ok_or(CdrError::Truncated {
+            field: "events",
+            at: buf.len(),
+        })?;
+    let events = take(bytes, "events")?;
+    Ok(EventPacket {
+        stamp: HostTime(sec as u64 * 1_000_000_000 + nsec as u64),
+        frame_id,
+        height,
+        width,
+        seq: seq as u64,
+        time_base: 0,
+        encoding: formats::Encoding::EventArray.name(),
+        is_bigendian: false,
+        events,
+    })
 }
 
 /// Whether a stored type name is a `geometry_msgs` PoseStamped.

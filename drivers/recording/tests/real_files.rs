@@ -98,18 +98,10 @@ fn rosbag2_mcap_with_ros2idl_schema_is_read() {
     assert_eq!(t.messages, 100);
     assert_eq!((t.width, t.height), (346, 260));
     assert_eq!(t.encoding.as_deref(), Some("libcaer_cmp"));
-    // The ros2idl schema was parsed and accepted; only the libcaer_cmp decoder is missing
-    // (the event-formats issue), and that is said, not hidden.
-    let problem = t.problem.as_deref().unwrap_or("");
-    assert!(problem.contains("libcaer_cmp"), "{problem}");
+    // The ros2idl schema was parsed and accepted (the libcaer_cmp events are checked in
+    // real_formats.rs).
+    assert_eq!(t.problem, None);
     assert!(s.metadata.contains_key("rosbag2"));
-    let e = ReplaySource::new(ReplayConfig {
-        paths: vec![p],
-        ..ReplayConfig::default()
-    })
-    .open()
-    .expect_err("no decoder");
-    assert!(e.to_string().contains("libcaer_cmp"), "{e}");
 }
 
 #[test]

@@ -1,0 +1,557 @@
+//! AEDAT 4.0 files (iniVation DV; spec drivers-inivation.md §9): `#!AER-DAT4.0\r\n`, a u32 LE
+//! length and an `IOHE` FlatBuffer header (compression, data-table position, XML description
+//! of the streams), then packets: u32 LE stream id, u32 LE size, body. A body is compressed as
+//! the header says (none, LZ4 frame, Zstd frame) and holds a size-prefixed FlatBuffer; `EVTS`
+//! bodies are a table whose first field is a vector of 16-byte structs
+//! `{i64 t (µs), i16 x, i16 y, bool on}`.
+//!
+//! [`AedatDecoder`] is sans-io like the word decoders: packet bytes in, events out, any chunking.
+//! It reads the FlatBuffers with a few bounds-checked lookups (no flatbuffers crate: three
+//! tables are needed). Only the first `EVTS` stream is decoded; frames, IMU and triggers are
+//! skipped. A corrupt or undecompressable packet is counted and skipped; a packet length over
+//! 256 MiB ends the stream (nothing after it can be framed).
+
+use std::io::Read;
+
+use events::{Event, EventBatch, Polarity, SensorTime};
+use formats::Decoder;
+
+/// The file's first bytes.
+pub const MAGIC: &[u8] = b"#!AER-DAT4.0\r\n";
+const MAX_PACKET: usize = 1 << 28;
+
+/// How packet bodies are compressed.
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub enum Compression {
+    /// Stored as is.
+    None,
+    /// LZ4 frames (also "LZ4 high").
+    Lz4,
+    /// Zstd frames (also "Zstd high").
+    Zstd,
+}
+
+/// One stream the header's XML declares.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AedatStream {
+    /// Stream id (the packets' first field).
+    pub id: u32,
+    /// `typeIdentifier`: `EVTS`, `FRME`, `IMUS`, `TRIG`…
+    pub type_id: String,
+    /// `sizeX`/`sizeY` of the `info` node, if given.
+    pub size: Option<(u16, u16)>,
+    /// `source` (camera name and serial).
+    pub source: String,
+}
+
+/// What an AEDAT 4 header says.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct AedatHeader {
+    /// Packet compression.
+    pub compression: Compression,
+    /// File offset of the data table (index) after the packets, if any.
+    pub data_table_position: Option<u64>,
+    /// Streams in XML order.
+    pub streams: Vec<AedatStream>,
+    /// Offset of the first packet.
+    pub payload_offset: usize,
+}
+
+impl AedatHeader {
+    /// The first polarity-event stream.
+    pub fn event_stream(&self) -> Option<&AedatStream> {
+        self.streams.iter().find(|s| s.type_id == "EVTS")
+    }
+}
+
+/// Bounds-checked little-endian FlatBuffer lookups.
+struct Fb<'a>(&'a [u8]);
+
+impl<'a> Fb<'a> {
+    fn u32(&self, at: usize) -> Option<u32> {
+        Some(u32::from_le_bytes(
+            self.0.get(at..at.checked_add(4)?)?.try_into().ok()?,
+        ))
+    }
+    fn u16(&self, at: usize) -> Option<u16> {
+        Some(u16::from_le_bytes(
+            self.0.get(at..at.checked_add(2)?)?.try_into().ok()?,
+        ))
+    }
+    fn i64(&self, at: usize) -> Option<i64> {
+        Some(i64::from_le_bytes(
+            self.0.get(at..at.checked_add(8)?)?.try_into().ok()?,
+        ))
+    }
+    /// The root table's position.
+    fn root(&self) -> Option<usize> {
+        Some(self.u32(0)? as usize)
+    }
+    /// Absolute position of field `i` of the table at `table`, if present.
+    fn field(&self, table: usize, i: usize) -> Option<usize> {
+        let soff = self.u32(table)? as i32 as i64;
+        let vt = usize::try_from(table as i64 - soff).ok()?;
+        let vt_len = self.u16(vt)? as usize;
+        let slot = 4 + 2 * i;
+        if slot + 2 > vt_len {
+            return None;
+        }
+        let off = self.u16(vt + slot)? as usize;
+        (off != 0).then_some(table + off)
+    }
+    /// Follows a uoffset at `at`.
+    fn deref(&self, at: usize) -> Option<usize> {
+        at.checked_add(self.u32(at)? as usize)
+    }
+    /// A vector at `at` (after deref): (first element, length).
+    fn vector(&self, at: usize) -> Option<(usize, usize)> {
+        let v = self.deref(at)?;
+        Some((v + 4, self.u32(v)? as usize))
+    }
+    fn string(&self, at: usize) -> Option<&'a str> {
+        let (start, n) = self.vector(at)?;
+        std::str::from_utf8(self.0.get(start..start.checked_add(n)?)?).ok()
+    }
+}
+
+fn xml_attr<'a>(tag: &'a str, name: &str) -> Option<&'a str> {
+    let key = format!("{name}=\"");
+    let i = tag.find(&key)? + key.len();
+    let j = tag[i..].find('"')?;
+    Some(&tag[i..i + j])
+}
+
+/// The streams of the `outInfo` node: each numeric child node with its `typeIdentifier` and
+/// `info` sizes.
+fn parse_streams(xml: &str) -> Vec<AedatStream> {
+    let mut out: Vec<AedatStream> = Vec::new();
+    let Some(start) = xml.find("name=\"outInfo\"") else {
+        return out;
+    };
+    for piece in xml[start..].split('<').skip(1) {
+        let tag = piece.split('>').next().unwrap_or("");
+        let text = piece.split_once('>').map_or("", |(_, t)| t).trim();
+        if tag.starts_with("node ") {
+            let name = xml_attr(tag, "name").unwrap_or("");
+            let path = xml_attr(tag, "path").unwrap_or("");
+            if let Ok(id) = name.parse::<u32>()
+                && path.contains("outInfo/")
+            {
+                out.push(AedatStream {
+                    id,
+                    type_id: String::new(),
+                    size: None,
+                    source: String::new(),
+                });
+            }
+        } else if tag.starts_with("attr ")
+            && let Some(s) = out.last_mut()
+        {
+            match xml_attr(tag, "key").unwrap_or("") {
+                "typeIdentifier" => s.type_id = text.to_string(),
+                "source" => s.source = text.to_string(),
+                "sizeX" | "sizeY" => {
+                    let v = text.parse::<u16>().unwrap_or(0);
+                    let (w, h) = s.size.unwrap_or((0, 0));
+                    s.size = Some(if tag.contains("sizeX") {
+                        (v, h)
+                    } else {
+                        (w, v)
+                    });
+                }
+                _ => {}
+            }
+        }
+    }
+    out
+}
+
+/// Parses the magic and `IOHE` header at the start of `bytes`.
+pub fn parse_header(bytes: &[u8]) -> Result<AedatHeader, String> {
+    if !bytes.starts_with(MAGIC) {
+        return Err("not an AEDAT 4.0 file (no `#!AER-DAT4.0` magic)".into());
+    }
+    let at = MAGIC.len();
+    let len = Fb(bytes)
+        .u32(at)
+        .ok_or_else(|| format!("header length cut off at byte {}", bytes.len()))?
+        as usize;
+    let body = bytes
+        .get(at + 4..at + 4 + len)
+        .ok_or_else(|| format!("header of {len} bytes cut off at byte {}", bytes.len()))?;
+    let fb = Fb(body);
+    let bad = |what: &str| format!("IOHeader FlatBuffer: bad {what} (byte {})", at + 4);
+    let root = fb.root().ok_or_else(|| bad("root"))?;
+    let compression = match fb.field(root, 0).map(|p| fb.u32(p)) {
+        None => 0,
+        Some(Some(v)) => v,
+        Some(None) => return Err(bad("compression")),
+    };
+    let compression = match compression {
+        0 => Compression::None,
+        1 | 2 => Compression::Lz4,
+        3 | 4 => Compression::Zstd,
+        other => return Err(format!("unknown AEDAT compression type {other}")),
+    };
+    let data_table_position = match fb.field(root, 1) {
+        None => None,
+        Some(p) => {
+            let v = fb.i64(p).ok_or_else(|| bad("data table position"))?;
+            u64::try_from(v).ok()
+        }
+    };
+    let xml = match fb.field(root, 2) {
+        None => "",
+        Some(p) => fb.string(p).ok_or_else(|| bad("description"))?,
+    };
+    Ok(AedatHeader {
+        compression,
+        data_table_position,
+        streams: parse_streams(xml),
+        payload_offset: at + 4 + len,
+    })
+}
+
+enum State {
+    Head { buf: [u8; 8], have: usize },
+    Body { stream: u32, left: usize },
+    Done,
+}
+
+/// Decodes the packet stream of one AEDAT 4 file (bytes after the header).
+pub struct AedatDecoder {
+    compression: Compression,
+    stream: Option<u32>,
+    width: u16,
+    height: u16,
+    /// Payload bytes until the data table (None: to the end).
+    left_until_table: Option<u64>,
+    state: State,
+    body: Vec<u8>,
+    plain: Vec<u8>,
+    /// Pending event structs in `plain`: next index, end index (byte offsets).
+    next: usize,
+    end: usize,
+    errors: u64,
+    last_t: Option<i64>,
+}
+
+impl AedatDecoder {
+    /// A decoder for the packets after `header`, for its first event stream.
+    pub fn new(header: &AedatHeader) -> AedatDecoder {
+        let ev = header.event_stream();
+        let (width, height) = ev.and_then(|s| s.size).unwrap_or((0, 0));
+        AedatDecoder {
+            compression: header.compression,
+            stream: ev.map(|s| s.id),
+            width,
+            height,
+            left_until_table: header
+                .data_table_position
+                .map(|p| p.saturating_sub(header.payload_offset as u64)),
+            state: State::Head {
+                buf: [0; 8],
+                have: 0,
+            },
+            body: Vec::new(),
+            plain: Vec::new(),
+            next: 0,
+            end: 0,
+            errors: 0,
+            last_t: None,
+        }
+    }
+
+    fn packet_done(&mut self) {
+        let limit = MAX_PACKET as u64;
+        let ok = match self.compression {
+            Compression::None => {
+                std::mem::swap(&mut self.plain, &mut self.body);
+                true
+            }
+            Compression::Lz4 => {
+                self.plain.clear();
+                lz4::Decoder::new(&self.body[..])
+                    .and_then(|d| d.take(limit).read_to_end(&mut self.plain))
+                    .is_ok()
+            }
+            Compression::Zstd => {
+                self.plain.clear();
+                zstd::stream::read::Decoder::with_buffer(&self.body[..])
+                    .and_then(|d| d.take(limit).read_to_end(&mut self.plain))
+                    .is_ok()
+            }
+        };
+        self.body.clear();
+        let parsed = ok.then(|| {
+            // Size prefix, then the FlatBuffer.
+            let fb = Fb(self.plain.get(4..)?);
+            let root = fb.root()?;
+            let (first, n) = fb.vector(fb.field(root, 0)?)?;
+            let bytes = n.checked_mul(16)?;
+            (first.checked_add(bytes)? <= fb.0.len()).then_some((first + 4, first + 4 + bytes))
+        });
+        match parsed.flatten() {
+            Some((a, b)) => (self.next, self.end) = (a, b),
+            None => self.errors += 1,
+        }
+    }
+
+    fn drain(&mut self, out: &mut EventBatch) {
+        while self.next < self.end && out.remaining() > 0 {
+            let r = &self.plain[self.next..self.next + 16];
+            self.next += 16;
+            let t = i64::from_le_bytes(r[..8].try_into().unwrap_or([0; 8]));
+            let x = i16::from_le_bytes([r[8], r[9]]);
+            let y = i16::from_le_bytes([r[10], r[11]]);
+            let inside = |v: i16, lim: u16| v >= 0 && (lim == 0 || (v as u16) < lim);
+            if !(inside(x, self.width) && inside(y, self.height)) {
+                self.errors += 1;
+                continue;
+            }
+            out.events.push(Event {
+                t,
+                x: x as u16,
+                y: y as u16,
+                polarity: if r[12] != 0 {
+                    Polarity::On
+                } else {
+                    Polarity::Off
+                },
+            });
+            self.last_t = Some(self.last_t.map_or(t, |l| l.max(t)));
+        }
+    }
+}
+
+impl Decoder for AedatDecoder {
+    fn begin_packet(&mut self, _time_base_ns: u64) {}
+
+    fn decode(&mut self, bytes: &[u8], out: &mut EventBatch) -> usize {
+        let mut pos = 0;
+        loop {
+            self.drain(out);
+            if self.next < self.end {
+                break;
+            }
+            let mut avail = bytes.len() - pos;
+            if let Some(left) = self.left_until_table {
+                if left == 0 {
+                    self.state = State::Done;
+                }
+                avail = avail.min(left.min(usize::MAX as u64) as usize);
+            }
+            if avail == 0 {
+                if matches!(self.state, State::Done) {
+                    pos = bytes.len();
+                }
+                break;
+            }
+            let before = pos;
+            match &mut self.state {
+                State::Done => pos = bytes.len(),
+                State::Head { buf, have } => {
+                    let k = (8 - *have).min(avail);
+                    buf[*have..*have + k].copy_from_slice(&bytes[pos..pos + k]);
+                    *have += k;
+                    pos += k;
+                    if *have == 8 {
+                        let stream = u32::from_le_bytes([buf[0], buf[1], buf[2], buf[3]]);
+                        let size = u32::from_le_bytes([buf[4], buf[5], buf[6], buf[7]]) as usize;
+                        if size > MAX_PACKET {
+                            self.errors += 1;
+                            self.state = State::Done;
+                        } else {
+                            self.state = State::Body { stream, left: size };
+                        }
+                    }
+                }
+                State::Body { stream, left } => {
+                    let k = (*left).min(avail);
+                    let keep = Some(*stream) == self.stream;
+                    if keep {
+                        self.body.extend_from_slice(&bytes[pos..pos + k]);
+                    }
+                    *left -= k;
+                    pos += k;
+                    if *left == 0 {
+                        self.state = State::Head {
+                            buf: [0; 8],
+                            have: 0,
+                        };
+                        if keep {
+                            self.packet_done();
+                        }
+                    }
+                }
+            }
+            if let Some(left) = self.left_until_table.as_mut() {
+                *left -= (pos - before).min(*left as usize) as u64;
+            }
+        }
+        if let Some(t) = self.last_t {
+            out.advance_watermark(SensorTime(t));
+        }
+        pos
+    }
+
+    fn errors(&self) -> u64 {
+        self.errors
+    }
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use events::CameraId;
+
+    /// A minimal FlatBuffer table with one uoffset field pointing to `payload` (a vector or
+    /// string), as DV writes them: root offset, [ident], vtable, table, payload.
+    fn table_with_vector(ident: &[u8; 4], elems: &[u8], n: u32) -> Vec<u8> {
+        let mut b = Vec::new();
+        b.extend_from_slice(&16u32.to_le_bytes()); // root at 16
+        b.extend_from_slice(ident);
+        b.extend_from_slice(&[6, 0, 8, 0, 4, 0, 0, 0]); // vtable at 8: len 6, table 8, field0 +4
+        b.extend_from_slice(&8i32.to_le_bytes()); // table at 16 -> vtable at 8
+        b.extend_from_slice(&4u32.to_le_bytes()); // field0 at 20 -> vector at 24
+        b.extend_from_slice(&n.to_le_bytes());
+        b.extend_from_slice(elems);
+        b
+    }
+
+    /// An AEDAT 4 file with `packets` of events on stream 0, uncompressed or LZ4.
+    pub(crate) fn file(packets: &[Vec<Event>], lz4: bool, size: (u16, u16)) -> Vec<u8> {
+        let xml = format!(
+            "<dv version=\"2.0\"><node name=\"outInfo\" path=\"/r/outInfo/\"><node name=\"0\" path=\"/r/outInfo/0/\"><attr key=\"typeIdentifier\" type=\"string\">EVTS</attr><node name=\"info\" path=\"/r/outInfo/0/info/\"><attr key=\"sizeX\" type=\"int\">{}</attr><attr key=\"sizeY\" type=\"int\">{}</attr><attr key=\"source\" type=\"string\">TEST_1</attr></node></node></node></dv>",
+            size.0, size.1
+        );
+        // IOHeader: compression (field 0), description (field 2), no data table.
+        let mut h = Vec::new();
+        h.extend_from_slice(&20u32.to_le_bytes()); // root at 20
+        h.extend_from_slice(b"IOHE");
+        h.extend_from_slice(&[10, 0, 12, 0, 4, 0, 0, 0, 8, 0, 0, 0]); // vtable at 8
+        h.extend_from_slice(&12i32.to_le_bytes()); // table at 20
+        h.extend_from_slice(&(lz4 as u32).to_le_bytes()); // compression at 24
+        h.extend_from_slice(&4u32.to_le_bytes()); // description at 28 -> 32
+        h.extend_from_slice(&(xml.len() as u32).to_le_bytes());
+        h.extend_from_slice(xml.as_bytes());
+        h.push(0);
+        let mut f = MAGIC.to_vec();
+        f.extend_from_slice(&(h.len() as u32).to_le_bytes());
+        f.extend_from_slice(&h);
+        for p in packets {
+            let mut elems = Vec::new();
+            for e in p {
+                elems.extend_from_slice(&e.t.to_le_bytes());
+                elems.extend_from_slice(&(e.x as i16).to_le_bytes());
+                elems.extend_from_slice(&(e.y as i16).to_le_bytes());
+                elems.extend_from_slice(&[e.polarity.bit(), 0, 0, 0]);
+            }
+            let fb = table_with_vector(b"EVTS", &elems, p.len() as u32);
+            let mut plain = (fb.len() as u32).to_le_bytes().to_vec();
+            plain.extend_from_slice(&fb);
+            let body = if lz4 {
+                let mut enc = lz4::EncoderBuilder::new().build(Vec::new()).expect("lz4");
+                std::io::Write::write_all(&mut enc, &plain).expect("lz4");
+                enc.finish().0
+            } else {
+                plain
+            };
+            // A packet of another stream between, to be skipped.
+            f.extend_from_slice(&3u32.to_le_bytes());
+            f.extend_from_slice(&5u32.to_le_bytes());
+            f.extend_from_slice(b"xxxxx");
+            f.extend_from_slice(&0u32.to_le_bytes());
+            f.extend_from_slice(&(body.len() as u32).to_le_bytes());
+            f.extend_from_slice(&body);
+        }
+        f
+    }
+
+    fn events(n: usize, t0: i64) -> Vec<Event> {
+        (0..n)
+            .map(|i| {
+                Event::new(
+                    t0 + i as i64 * 3,
+                    (i % 346) as u16,
+                    (i % 260) as u16,
+                    Polarity::from_bit(i as u32 & 1),
+                )
+            })
+            .collect()
+    }
+
+    fn decode_all(bytes: &[u8], chunk: usize, cap: usize) -> (Vec<Event>, u64) {
+        let h = parse_header(bytes).expect("header");
+        let mut d = AedatDecoder::new(&h);
+        let mut b = EventBatch::with_capacity(CameraId::Left, cap);
+        let mut got = Vec::new();
+        for piece in bytes[h.payload_offset..].chunks(chunk) {
+            let mut p = piece;
+            loop {
+                b.clear();
+                let n = d.decode(p, &mut b);
+                got.extend_from_slice(&b.events);
+                p = &p[n..];
+                if p.is_empty() && b.events.is_empty() {
+                    break;
+                }
+            }
+        }
+        (got, d.errors())
+    }
+
+    #[test]
+    fn packets_decode_in_any_chunking() {
+        let packets = vec![
+            events(40, 1_600_000_000_000_000),
+            events(7, 1_600_000_000_001_000),
+        ];
+        let all: Vec<Event> = packets.concat();
+        for lz4 in [false, true] {
+            let f = file(&packets, lz4, (346, 260));
+            let h = parse_header(&f).expect("header");
+            assert_eq!(
+                h.compression,
+                if lz4 {
+                    Compression::Lz4
+                } else {
+                    Compression::None
+                }
+            );
+            assert_eq!(
+                h.event_stream().map(|s| (s.id, s.size)),
+                Some((0, Some((346, 260))))
+            );
+            for (chunk, cap) in [(1, 1), (7, 5), (4096, 100)] {
+                assert_eq!(
+                    decode_all(&f, chunk, cap),
+                    (all.clone(), 0),
+                    "lz4 {lz4} chunk {chunk}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn corrupt_packets_and_headers_are_reported() {
+        let mut f = file(&[events(5, 10), events(5, 100)], true, (346, 260));
+        // Break the first event packet's LZ4 frame magic.
+        let h = parse_header(&f).expect("header");
+        let first_ev = h.payload_offset + 13 + 8;
+        f[first_ev] ^= 0xFF;
+        let (got, errors) = decode_all(&f, 64, 64);
+        assert_eq!(got, events(5, 100));
+        assert_eq!(errors, 1);
+        assert!(
+            parse_header(b"#!AER-DAT4.0\r\n\x10")
+                .unwrap_err()
+                .contains("cut off")
+        );
+        assert!(parse_header(b"#!AER-DAT3.1\r\n").is_err());
+        let mut bad = MAGIC.to_vec();
+        bad.extend_from_slice(&4u32.to_le_bytes());
+        bad.extend_from_slice(&[0xFF, 0xFF, 0, 0]);
+        assert!(parse_header(&bad).unwrap_err().contains("FlatBuffer"));
+    }
+}
