@@ -7,6 +7,7 @@
 //!   same inputs and outputs, and keeps the ring of frame pyramids and the patch features on the
 //!   device ([`GpuEngine::encode_frame`], [`GpuEngine::patchify`],
 //!   [`GpuEngine::correlate_and_update`]).
+//! * [`GpuFrontEnd`] is the tracker's [`FrontEnd`](pipeline::track::FrontEnd) on the GPU.
 //! * [`Backend`] and [`choose`] implement `--backend auto|cpu|gpu`.
 //!
 //! The kernels are fp32 (convolutions and Linear layers as tiled GEMMs in workgroup memory);
@@ -14,11 +15,13 @@
 
 mod ctx;
 mod engine;
+mod frontend;
 mod shaders;
 mod weights;
 
 pub use ctx::AdapterSummary;
 pub use engine::{GpuConfig, GpuEngine};
+pub use frontend::GpuFrontEnd;
 
 use pipeline::net::{NetError, StateDict};
 

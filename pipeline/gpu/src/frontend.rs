@@ -1,0 +1,333 @@
+//! [`GpuFrontEnd`]: the tracker's [`FrontEnd`] on the GPU engine. Left and right pyramids of
+//! every feature slot and every slot's matching patches live on the device; per frame the voxel
+//! grids go up and the score map comes down (patch selection runs on the CPU, as in
+//! [`DevoFrontEnd`](pipeline::track::DevoFrontEnd)), the context vectors of the new patches come
+//! down once, and per update call the edge arrays, hidden states and context rows go up and the
+//! hidden states and heads come down.
+
+use pipeline::net::{CorrEdge, DevoNet, Edges, PatchSelector, SplitMix64, StateDict};
+use pipeline::track::{EdgeRef, FeatureGrid, FrontEnd, FrontEndError, PatchRef};
+
+use crate::{GpuConfig, GpuEngine, GpuError};
+
+impl From<GpuError> for FrontEndError {
+    fn from(e: GpuError) -> FrontEndError {
+        match e {
+            GpuError::Net(n) => FrontEndError::Net(n),
+            other => FrontEndError::Other(other.to_string()),
+        }
+    }
+}
+
+/// [`FrontEnd`] on a [`GpuEngine`] (opened in [`FrontEnd::prepare`], once the image size is
+/// known). Ring slots `0..slots` hold the left pyramids, `slots..2·slots` the right ones; patch
+/// `slot·M + p` of the device store is patch `p` of `slot`.
+pub struct GpuFrontEnd {
+    sd: StateDict,
+    net: DevoNet,
+    engine: Option<GpuEngine>,
+    max_edges: usize,
+    rng: SplitMix64,
+    selector: PatchSelector,
+    m: usize,
+    slots: usize,
+    grid: FeatureGrid,
+    scores: Vec<f32>,
+    /// `[slots·M][dim]` context vectors.
+    imap: Vec<f32>,
+    inp: Vec<f32>,
+    cedges: Vec<CorrEdge>,
+    ii: Vec<i64>,
+    jj: Vec<i64>,
+    kk: Vec<i64>,
+    bm_coords: Vec<f32>,
+    bm_out: Vec<f32>,
+    delta_scratch: Vec<f32>,
+}
+
+impl GpuFrontEnd {
+    /// A front end for the network of `sd` (validated here, as on the CPU); `seed` seeds patch
+    /// selection exactly as [`DevoFrontEnd::new`](pipeline::track::DevoFrontEnd::new) does, so
+    /// both backends select the same patches from the same scores. `max_edges` sizes the
+    /// device's edge buffers (they grow once past it).
+    pub fn new(sd: StateDict, seed: u64, max_edges: usize) -> Result<GpuFrontEnd, GpuError> {
+        let net = DevoNet::from_state_dict(&sd).map_err(|e| GpuError::Weights(e.to_string()))?;
+        let dim = net.dims().dim_inet;
+        Ok(GpuFrontEnd {
+            sd,
+            net,
+            engine: None,
+            max_edges,
+            rng: SplitMix64(seed),
+            selector: PatchSelector::new(),
+            m: 0,
+            slots: 0,
+            grid: FeatureGrid {
+                h: 0,
+                w: 0,
+                hidden_dim: dim,
+            },
+            scores: Vec::new(),
+            imap: Vec::new(),
+            inp: Vec::new(),
+            cedges: Vec::new(),
+            ii: Vec::new(),
+            jj: Vec::new(),
+            kk: Vec::new(),
+            bm_coords: Vec::new(),
+            bm_out: Vec::new(),
+            delta_scratch: Vec::new(),
+        })
+    }
+
+    /// The engine, once [`FrontEnd::prepare`] has opened it.
+    pub fn engine(&self) -> Option<&GpuEngine> {
+        self.engine.as_ref()
+    }
+
+    fn eng(&mut self) -> Result<&mut GpuEngine, FrontEndError> {
+        self.engine
+            .as_mut()
+            .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))
+    }
+
+    fn check_slot(&self, slot: u32) -> Result<usize, FrontEndError> {
+        let s = slot as usize;
+        if s >= self.slots {
+            return Err(FrontEndError::Other(format!(
+                "feature slot {slot} ≥ {} slots",
+                self.slots
+            )));
+        }
+        Ok(s)
+    }
+
+    /// Gathers `inp` rows for the edges in `cedges` and runs correlation + update on the device.
+    fn run(
+        &mut self,
+        coords: &[f32],
+        hidden: &mut [f32],
+        delta: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        let e = self.cedges.len();
+        let d = self.grid.hidden_dim;
+        if self.inp.len() < e * d {
+            self.inp.resize(e * d, 0.0);
+        }
+        for (i, edge) in self.cedges.iter().enumerate() {
+            let src = self
+                .imap
+                .get(edge.patch * d..(edge.patch + 1) * d)
+                .ok_or_else(|| {
+                    FrontEndError::Other(format!("patch {} outside the store", edge.patch))
+                })?;
+            self.inp[i * d..(i + 1) * d].copy_from_slice(src);
+        }
+        let engine = self
+            .engine
+            .as_mut()
+            .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
+        engine.correlate_and_update(
+            hidden,
+            &self.inp[..e * d],
+            &self.cedges,
+            coords,
+            Edges {
+                ii: &self.ii,
+                jj: &self.jj,
+                kk: &self.kk,
+            },
+            delta,
+            weight,
+        )?;
+        Ok(())
+    }
+}
+
+impl FrontEnd for GpuFrontEnd {
+    fn prepare(
+        &mut self,
+        width: usize,
+        height: usize,
+        patches_per_frame: usize,
+        slots: usize,
+    ) -> Result<FeatureGrid, FrontEndError> {
+        let cfg = GpuConfig {
+            height,
+            width,
+            ring: 2 * slots,
+            max_patches: slots * patches_per_frame,
+            max_new_patches: patches_per_frame,
+            max_edges: self.max_edges.max(1),
+        };
+        let engine = GpuEngine::new(&self.sd, cfg)?;
+        let (h, w) = engine.feature_size();
+        let d = self.net.dims().dim_inet;
+        self.grid = FeatureGrid {
+            h,
+            w,
+            hidden_dim: d,
+        };
+        self.m = patches_per_frame;
+        self.slots = slots;
+        self.imap = vec![0.0; slots * patches_per_frame * d];
+        self.engine = Some(engine);
+        Ok(self.grid)
+    }
+
+    fn encode_left(
+        &mut self,
+        slot: u32,
+        _t_us: i64,
+        voxels: &[f32],
+        centres: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        let s = self.check_slot(slot)?;
+        let (m, d) = (self.m, self.grid.hidden_dim);
+        let mut scores = std::mem::take(&mut self.scores);
+        let r = self.eng()?.encode_frame(voxels, true, s, &mut scores);
+        self.scores = scores;
+        r?;
+        let (sh, sw) = self.eng()?.score_size();
+        if centres.len() < m {
+            return Err(FrontEndError::Other(format!(
+                "{} centres for {m} patches",
+                centres.len()
+            )));
+        }
+        self.selector
+            .select(&self.scores, sh, sw, m, &mut self.rng, &mut centres[..m])?;
+        let engine = self
+            .engine
+            .as_mut()
+            .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
+        engine.patchify(
+            s,
+            &centres[..m],
+            s * m,
+            &mut self.imap[s * m * d..(s + 1) * m * d],
+        )?;
+        Ok(())
+    }
+
+    fn encode_right(&mut self, slot: u32, voxels: &[f32]) -> Result<(), FrontEndError> {
+        let s = self.check_slot(slot)?;
+        let right = self.slots + s;
+        let mut scores = std::mem::take(&mut self.scores);
+        let r = self.eng()?.encode_frame(voxels, false, right, &mut scores);
+        self.scores = scores;
+        Ok(r?)
+    }
+
+    fn update(
+        &mut self,
+        edges: &[EdgeRef],
+        coords: &[f32],
+        hidden: &mut [f32],
+        delta: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        let m = self.m;
+        self.cedges.clear();
+        self.ii.clear();
+        self.jj.clear();
+        self.kk.clear();
+        for e in edges {
+            self.check_slot(e.source_slot)?;
+            self.check_slot(e.target_slot)?;
+            let kk = e.kk(m);
+            self.cedges.push(CorrEdge {
+                patch: kk as usize,
+                frame: e.target_slot as usize,
+            });
+            self.ii.push(e.ii);
+            self.jj.push(e.jj);
+            self.kk.push(kk);
+        }
+        self.run(coords, hidden, delta, weight)
+    }
+
+    fn stereo_scores(
+        &mut self,
+        patches: &[PatchRef],
+        offsets: &[f32],
+        scores: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        let m = self.m;
+        let n = offsets.len();
+        if scores.len() < patches.len() * n {
+            return Err(FrontEndError::Other(format!(
+                "{} scores for {} patches × {n} offsets",
+                scores.len(),
+                patches.len()
+            )));
+        }
+        self.cedges.clear();
+        self.bm_coords.clear();
+        for q in patches {
+            self.check_slot(q.slot)?;
+            let kk = q.slot as usize * m + q.patch as usize;
+            for &o in offsets {
+                self.cedges.push(CorrEdge {
+                    patch: kk,
+                    frame: self.slots + q.slot as usize,
+                });
+                // Only the centre pixel is scored; non-finite coordinates give zeros elsewhere.
+                let base = self.bm_coords.len();
+                self.bm_coords.resize(base + 18, f32::NAN);
+                self.bm_coords[base + 4] = q.centre[0] - o;
+                self.bm_coords[base + 9 + 4] = q.centre[1];
+            }
+        }
+        let e = self.cedges.len();
+        if self.bm_out.len() < 9 * e {
+            self.bm_out.resize(9 * e, 0.0);
+        }
+        let engine = self
+            .engine
+            .as_mut()
+            .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
+        engine.correlation_r0(&self.cedges, &self.bm_coords, &mut self.bm_out[..9 * e])?;
+        for (i, s) in scores[..patches.len() * n].iter_mut().enumerate() {
+            *s = self.bm_out[9 * i + 4];
+        }
+        Ok(())
+    }
+
+    fn stereo_refine(
+        &mut self,
+        patches: &[PatchRef],
+        coords: &[f32],
+        hidden: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        let m = self.m;
+        let p = patches.len();
+        self.cedges.clear();
+        self.ii.clear();
+        self.jj.clear();
+        self.kk.clear();
+        for q in patches {
+            self.check_slot(q.slot)?;
+            let kk = q.slot as i64 * m as i64 + q.patch as i64;
+            self.cedges.push(CorrEdge {
+                patch: kk as usize,
+                frame: self.slots + q.slot as usize,
+            });
+            self.ii.push(q.frame_id);
+            self.jj.push(q.frame_id);
+            self.kk.push(kk);
+        }
+        if self.delta_scratch.len() < 2 * p {
+            self.delta_scratch.resize(2 * p, 0.0);
+        }
+        let mut delta = std::mem::take(&mut self.delta_scratch);
+        // Two passes at the same coordinates; the second pass's weight is the one used.
+        let r = self
+            .run(coords, hidden, &mut delta[..2 * p], weight)
+            .and_then(|()| self.run(coords, hidden, &mut delta[..2 * p], weight));
+        self.delta_scratch = delta;
+        r
+    }
+}

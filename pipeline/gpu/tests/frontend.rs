@@ -1,0 +1,138 @@
+//! The tracker's front end on both backends: `GpuFrontEnd` against `DevoFrontEnd` (CPU) on the
+//! small random-weight network, through every call of the `FrontEnd` trait. Skips with a message
+//! only when the machine has no GPU adapter at all.
+
+use std::path::PathBuf;
+
+use pipeline::net::{DevoNet, StateDict, Tensor, Threads};
+use pipeline::track::{DevoFrontEnd, EdgeRef, FrontEnd, PatchRef};
+use pipeline_gpu::GpuFrontEnd;
+
+fn data(name: &str) -> Vec<u8> {
+    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../tests/data/net")
+        .join(name);
+    std::fs::read(&p).unwrap_or_else(|e| panic!("fixture {}: {e}", p.display()))
+}
+
+fn check(what: &str, a: &[f32], b: &[f32]) {
+    assert_eq!(a.len(), b.len(), "{what}: length");
+    let scale = b
+        .iter()
+        .fold(0.0f64, |m, &v| m.max(v.abs() as f64))
+        .max(1e-30);
+    let err = a
+        .iter()
+        .zip(b)
+        .fold(0.0f64, |m, (&x, &y)| m.max((x as f64 - y as f64).abs()));
+    eprintln!(
+        "front end {what}: max abs err {err:.3e}, relative {:.3e}",
+        err / scale
+    );
+    assert!(
+        err / scale <= 1e-3,
+        "{what}: relative error {:.3e}",
+        err / scale
+    );
+}
+
+#[test]
+fn gpu_front_end_matches_the_cpu_front_end() {
+    let bytes = data("small_checkpoint.pth");
+    let sd = StateDict::from_bytes(&bytes).unwrap();
+    let mut gpu = GpuFrontEnd::new(sd.clone(), 42, 8).unwrap();
+    let (w, h, m, slots) = (96, 64, 16, 2);
+    match gpu.prepare(w, h, m, slots) {
+        Ok(_) => {}
+        Err(e) if e.to_string().contains("no GPU adapter") => {
+            eprintln!("no Vulkan/Metal/DX12 adapter on this machine, GPU front end skipped: {e}");
+            return;
+        }
+        Err(e) => panic!("{e}"),
+    }
+    let mut cpu = DevoFrontEnd::new(DevoNet::from_state_dict(&sd).unwrap(), Threads::Single, 42);
+    let gc = cpu.prepare(w, h, m, slots).unwrap();
+    assert_eq!(gc, gpu.prepare(w, h, m, slots).unwrap(), "same grid");
+    let io = StateDict::from_bytes(&data("small_io.safetensors"))
+        .unwrap()
+        .tensors;
+    let v0: &Tensor = &io["voxels"];
+    let v1: Vec<f32> = v0.data.iter().rev().map(|x| 0.8 * x).collect();
+    let mut cc = [vec![[0.0f32; 2]; m], vec![[0.0f32; 2]; m]];
+    let mut gcn = [vec![[0.0f32; 2]; m], vec![[0.0f32; 2]; m]];
+    for (s, v) in [&v0.data, &v1].into_iter().enumerate() {
+        cpu.encode_left(s as u32, 0, v, &mut cc[s]).unwrap();
+        gpu.encode_left(s as u32, 0, v, &mut gcn[s]).unwrap();
+        assert_eq!(cc[s], gcn[s], "slot {s}: the same patches selected");
+        let right: Vec<f32> = v.iter().map(|x| 0.9 * x).collect();
+        cpu.encode_right(s as u32, &right).unwrap();
+        gpu.encode_right(s as u32, &right).unwrap();
+    }
+    // Temporal edges: every patch of slot 0 into slot 1 and into its own frame.
+    let mut edges = Vec::new();
+    let mut coords = Vec::new();
+    for (tgt, jj) in [(1u32, 1i64), (0, 0)] {
+        for (p, &[x, y]) in cc[0].iter().enumerate() {
+            edges.push(EdgeRef {
+                source_slot: 0,
+                patch: p as u32,
+                target_slot: tgt,
+                ii: 0,
+                jj,
+            });
+            for axis in 0..2 {
+                for k in 0..9 {
+                    let (dx, dy) = ((k % 3) as f32 - 1.0, (k / 3) as f32 - 1.0);
+                    coords.push(if axis == 0 {
+                        x + dx + 0.37
+                    } else {
+                        y + dy - 0.21
+                    });
+                }
+            }
+        }
+    }
+    let e = edges.len();
+    let d = gc.hidden_dim;
+    let (mut hc, mut hg) = (vec![0.0; e * d], vec![0.0; e * d]);
+    let (mut dc, mut dg, mut wc, mut wg) = (
+        vec![0.0; 2 * e],
+        vec![0.0; 2 * e],
+        vec![0.0; 2 * e],
+        vec![0.0; 2 * e],
+    );
+    for _ in 0..2 {
+        cpu.update(&edges, &coords, &mut hc, &mut dc, &mut wc)
+            .unwrap();
+        gpu.update(&edges, &coords, &mut hg, &mut dg, &mut wg)
+            .unwrap();
+    }
+    check("update hidden (2 iterations)", &hg, &hc);
+    check("update delta", &dg, &dc);
+    check("update weight", &wg, &wc);
+    // Stereo block matching and refinement on slot 0's patches.
+    let patches: Vec<PatchRef> = (0..m)
+        .map(|p| PatchRef {
+            slot: 0,
+            patch: p as u32,
+            frame_id: 0,
+            centre: cc[0][p],
+        })
+        .collect();
+    let offsets = [0.0, 0.5, 1.0, 2.0, 3.0];
+    let (mut sc, mut sg) = (vec![0.0; m * offsets.len()], vec![0.0; m * offsets.len()]);
+    cpu.stereo_scores(&patches, &offsets, &mut sc).unwrap();
+    gpu.stereo_scores(&patches, &offsets, &mut sg).unwrap();
+    check("stereo scores", &sg, &sc);
+    let sc_coords: Vec<f32> = coords[..m * 18].iter().map(|c| c - 0.6).collect();
+    let (mut hc, mut hg) = (vec![0.0; m * d], vec![0.0; m * d]);
+    let (mut wc, mut wg) = (vec![0.0; 2 * m], vec![0.0; 2 * m]);
+    cpu.stereo_refine(&patches, &sc_coords, &mut hc, &mut wc)
+        .unwrap();
+    gpu.stereo_refine(&patches, &sc_coords, &mut hg, &mut wg)
+        .unwrap();
+    check("stereo refine hidden", &hg, &hc);
+    check("stereo refine weight", &wg, &wc);
+    // Bad slots are errors, not panics.
+    assert!(gpu.encode_right(7, &v1).is_err());
+}
