@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod cmd;
+mod plot;
 
 /// Stereo deep event-camera visual odometry: drivers, recording, replay and tracking.
 #[derive(Parser, Debug)]
@@ -31,6 +32,8 @@ enum Command {
     Simulate(cmd::simulate::SimulateArgs),
     /// Inspect network weights; run the encoders and scorer on a voxel tensor.
     Net(cmd::net::NetArgs),
+    /// Compare a TUM trajectory with ground truth: ATE and RPE as evo computes them, RPE in cm/s.
+    Eval(cmd::eval::EvalArgs),
 }
 
 fn main() -> ExitCode {
@@ -42,6 +45,7 @@ fn main() -> ExitCode {
         Command::Calib(a) => cmd::calib::run(a, cli.quiet),
         Command::Simulate(a) => cmd::simulate::run(a, cli.quiet),
         Command::Net(a) => cmd::net::run(a, cli.quiet),
+        Command::Eval(a) => cmd::eval::run(a, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
