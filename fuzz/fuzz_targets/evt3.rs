@@ -4,7 +4,9 @@ use events::{CameraId, EventBatch};
 use formats::{Decoder, evt3::Evt3Decoder};
 
 libfuzzer_sys::fuzz_target!(|data: &[u8]| {
-    let Some((&split, rest)) = data.split_first() else { return };
+    let Some((&split, rest)) = data.split_first() else {
+        return;
+    };
     let mut d = Evt3Decoder::new(1280, 720);
     let mut b = EventBatch::with_capacity(CameraId::Left, 12 + split as usize);
     let cut = (split as usize * 7) % (rest.len() + 1);

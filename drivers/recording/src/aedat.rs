@@ -87,11 +87,16 @@ impl<'a> Fb<'a> {
     fn root(&self) -> Option<usize> {
         Some(self.u32(0)? as usize)
     }
-    /// Absolute position of field `i` of the table at `table`, if present.
-    fn field(&self, table: usize, i: usize) -> Option<usize> {
+    /// The vtable of the table at `table` and its length, if both lie inside the buffer.
+    fn vtable(&self, table: usize) -> Option<(usize, usize)> {
         let soff = self.u32(table)? as i32 as i64;
         let vt = usize::try_from(table as i64 - soff).ok()?;
-        let vt_len = self.u16(vt)? as usize;
+        let len = self.u16(vt)? as usize;
+        (len >= 4 && vt + len <= self.0.len()).then_some((vt, len))
+    }
+    /// Absolute position of field `i` of the table at `table`, if present.
+    fn field(&self, table: usize, i: usize) -> Option<usize> {
+        let (vt, vt_len) = self.vtable(table)?;
         let slot = 4 + 2 * i;
         if slot + 2 > vt_len {
             return None;
@@ -181,7 +186,10 @@ pub fn parse_header(bytes: &[u8]) -> Result<AedatHeader, String> {
         .ok_or_else(|| format!("header of {len} bytes cut off at byte {}", bytes.len()))?;
     let fb = Fb(body);
     let bad = |what: &str| format!("IOHeader FlatBuffer: bad {what} (byte {})", at + 4);
-    let root = fb.root().ok_or_else(|| bad("root"))?;
+    let root = fb
+        .root()
+        .filter(|&r| fb.vtable(r).is_some())
+        .ok_or_else(|| bad("root table"))?;
     let compression = match fb.field(root, 0).map(|p| fb.u32(p)) {
         None => 0,
         Some(Some(v)) => v,

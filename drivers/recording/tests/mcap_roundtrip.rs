@@ -380,7 +380,8 @@ fn bad_input_gives_clear_errors() {
     std::fs::write(&text, b"hello, not a recording").expect("write");
     let e = Scanner::open(&text).err().expect("not a recording");
     assert!(
-        e.to_string().contains("not an MCAP file or ROS 1 bag"),
+        e.to_string()
+            .contains("not an MCAP file, ROS 1 bag or rosbag2 sqlite3 file"),
         "{e}"
     );
     // An MCAP without event topics.
