@@ -22,6 +22,8 @@ struct Cli {
 enum Command {
     /// Describe a recording: topics, cameras, resolution, duration, event counts and rates.
     Info(cmd::info::InfoArgs),
+    /// List attached event cameras: vendor, model, serial, firmware, USB speed, sync.
+    Devices(cmd::devices::DevicesArgs),
     /// Play a recording through the live code path (rings and stereo synchroniser).
     Replay(cmd::replay::ReplayArgs),
     /// Copy a source into sdevo's recording format (rosbag2-compatible MCAP).
@@ -40,6 +42,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match &cli.command {
         Command::Info(a) => cmd::info::run(a, cli.quiet),
+        Command::Devices(a) => cmd::devices::run(a, cli.quiet),
         Command::Replay(a) => cmd::replay::run(a, cli.quiet),
         Command::Record(a) => cmd::record::run(a, cli.quiet),
         Command::Calib(a) => cmd::calib::run(a, cli.quiet),

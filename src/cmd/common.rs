@@ -27,6 +27,16 @@ pub struct SourceArgs {
     /// consumer loses the oldest batches, counted), instead of as fast as possible.
     #[arg(long)]
     pub live: bool,
+    /// Live cameras (`usb:`): refuse a stereo pair whose shared clock cannot be verified after
+    /// start (paired triggers or the master's timestamp reset); without it, warn and go on.
+    #[arg(long)]
+    pub require_sync: bool,
+    /// Live cameras: bias settings file (format in firmware-notes/README.md).
+    #[arg(long, value_name = "FILE")]
+    pub biases: Option<PathBuf>,
+    /// Live iniVation cameras: stream the IMU too.
+    #[arg(long)]
+    pub imu: bool,
 }
 
 /// An opened source of either kind the CLI knows today.
@@ -35,6 +45,8 @@ pub enum AnySource {
     Replay(Box<ReplaySource>),
     /// The simulator.
     Sim(Box<sim::SimSource>),
+    /// Cameras on USB (`usb:`, `usb:SERIAL`, `usb:SERIAL_LEFT,SERIAL_RIGHT`).
+    Usb(Box<usb::UsbSource>),
 }
 
 impl AnySource {
@@ -43,6 +55,7 @@ impl AnySource {
         match self {
             AnySource::Replay(r) => r.as_mut(),
             AnySource::Sim(s) => s.as_mut(),
+            AnySource::Usb(u) => u.as_mut(),
         }
     }
 
@@ -50,6 +63,7 @@ impl AnySource {
     pub fn warnings(&self) -> Vec<String> {
         match self {
             AnySource::Replay(r) => r.warnings(),
+            AnySource::Usb(u) => u.warnings(),
             AnySource::Sim(_) => Vec::new(),
         }
     }
@@ -59,6 +73,11 @@ impl SourceArgs {
     /// The source named by `files`: `sim:SCENE[:CAMERA[:SEED]]` for the simulator, else one
     /// recording (both cameras) or two (left, right).
     pub fn open(&self, files: &[PathBuf]) -> Result<AnySource> {
+        if let [one] = files
+            && let Some(spec) = one.to_str().and_then(|s| s.strip_prefix("usb:"))
+        {
+            return open_usb(self, spec).map(|u| AnySource::Usb(Box::new(u)));
+        }
         if let [one] = files
             && let Some(spec) = one.to_str().and_then(|s| s.strip_prefix("sim:"))
         {
@@ -120,6 +139,37 @@ impl SourceArgs {
             duration_us,
         }))
     }
+}
+
+/// A USB source from `usb:` (the one or two cameras attached), `usb:SERIAL` or
+/// `usb:SERIAL_LEFT,SERIAL_RIGHT` (for Prophesee the left one is the sync master).
+pub fn open_usb(args: &SourceArgs, spec: &str) -> Result<usb::UsbSource> {
+    if args.start != 0.0 {
+        bail!("--start does not apply to live cameras");
+    }
+    let serials: Vec<String> = spec
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(str::to_string)
+        .collect();
+    if serials.len() > 2 {
+        bail!("usb:{spec}: give at most two serials (left,right)");
+    }
+    let biases = match &args.biases {
+        Some(p) => usb::BiasConfig::load(p).map_err(|e| anyhow::anyhow!("{e}"))?,
+        None => usb::BiasConfig::default(),
+    };
+    Ok(usb::UsbSource::new(
+        Box::new(usb::nusb_link::NusbBus),
+        usb::UsbConfig {
+            serials,
+            require_sync: args.require_sync,
+            biases,
+            imu: args.imu,
+            ..usb::UsbConfig::default()
+        },
+    ))
 }
 
 /// Parses `--sync`: `auto`, `shared`, `triggers`, `first-events` or `offset:US`.

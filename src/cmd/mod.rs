@@ -2,6 +2,7 @@
 
 pub mod calib;
 pub mod common;
+pub mod devices;
 pub mod eval;
 pub mod info;
 pub mod net;

@@ -87,21 +87,12 @@ pub struct DeviceReport {
 }
 
 fn link_io(what: &str, e: LinkError) -> SourceError {
-    SourceError::Io {
-        what: what.to_string(),
-        source: std::io::Error::other(e.to_string()),
-    }
+    // One message with everything (an `Io` error would print its source twice in a chain).
+    SourceError::Unsupported(format!("{what}: {e}"))
 }
 
 fn driver_err(e: DriverError) -> SourceError {
     match e {
-        DriverError::Link {
-            what,
-            error: LinkError::Disconnected,
-        } => SourceError::Io {
-            what,
-            source: std::io::Error::new(std::io::ErrorKind::NotConnected, "device disconnected"),
-        },
         DriverError::Link { what, error } => link_io(&what, error),
         other => SourceError::Unsupported(other.to_string()),
     }
