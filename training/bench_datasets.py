@@ -8,10 +8,12 @@ temporary folder, then reads all events three times with each reader and reports
 - sdevo: `H5EventReader` in 64 Ki-event hyperslabs into reused buffers, building `Event`s;
 - h5py: the same 64 Ki-event slices of the four columns, with `t_offset` added (numpy), which
   is what DSEC's own `eventslicer.py` does per window.
-Prints one JSON object per reader and the ratio.
+Prints one JSON object per reader (best wall time of three passes, and CPU seconds per pass,
+which a loaded machine distorts less), sdevo's peak resident memory, and the ratios.
 """
 import json
 import os
+import resource
 import subprocess
 import sys
 import tempfile
@@ -41,6 +43,7 @@ def write(path, n):
 
 def h5py_read(path, repeats=3):
     best, n, checksum = float("inf"), 0, 0
+    cpu0 = time.process_time()
     for _ in range(repeats):
         t0 = time.perf_counter()
         with h5py.File(path, "r") as f:
@@ -57,7 +60,9 @@ def h5py_read(path, repeats=3):
                 s ^= int(t[-1])  # touch the data
         best = min(best, time.perf_counter() - t0)
         n, checksum = count, s
-    return {"events": n, "best_s": best, "events_per_s": n / best, "touch": checksum}
+    cpu = (time.process_time() - cpu0) / repeats
+    return {"events": n, "best_s": best, "events_per_s": n / best, "cpu_s_per_pass": cpu,
+            "events_per_cpu_s": n / cpu, "touch": checksum}
 
 
 def main():
@@ -68,12 +73,17 @@ def main():
         write(path, n)
         size = os.path.getsize(path)
         py = h5py_read(path)
+        before = resource.getrusage(resource.RUSAGE_CHILDREN)
         out = subprocess.run([binary, path, "3"], check=True, capture_output=True, text=True).stdout
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
         rs = json.loads(out)
+        cpu = (after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime) / 3
+        rs.update({"cpu_s_per_pass": cpu, "events_per_cpu_s": rs["events"] / cpu})
     print(json.dumps({"file_bytes": size, "events": n, "hdf5_h5py": h5py.version.hdf5_version}))
     print(json.dumps({"reader": "sdevo H5EventReader", **rs}))
     print(json.dumps({"reader": "h5py " + h5py.__version__, **py}))
-    print(json.dumps({"ratio_sdevo_over_h5py": rs["events_per_s"] / py["events_per_s"]}))
+    print(json.dumps({"ratio_sdevo_over_h5py_wall": rs["events_per_s"] / py["events_per_s"],
+                      "ratio_sdevo_over_h5py_cpu": rs["events_per_cpu_s"] / py["events_per_cpu_s"]}))
 
 
 if __name__ == "__main__":

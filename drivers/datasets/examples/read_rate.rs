@@ -39,8 +39,17 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         n_events = n;
         checksum = sum;
     }
+    // Peak resident memory of this process (Linux), to show it does not grow with the file.
+    let hwm_kib: u64 = std::fs::read_to_string("/proc/self/status")
+        .ok()
+        .and_then(|s| {
+            s.lines()
+                .find_map(|l| l.strip_prefix("VmHWM:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        })
+        .unwrap_or(0);
     println!(
-        "{{\"events\": {n_events}, \"best_s\": {best:.6}, \"events_per_s\": {:.1}, \"checksum\": {checksum}}}",
+        "{{\"events\": {n_events}, \"best_s\": {best:.6}, \"events_per_s\": {:.1}, \"checksum\": {checksum}, \"peak_rss_kib\": {hwm_kib}}}",
         n_events as f64 / best
     );
     Ok(())

@@ -89,10 +89,151 @@ enum Cols {
     Split {
         x: Column<u16>,
         y: Column<u16>,
-        t: Column<i64>,
-        p: Column<i8>,
+        t: Num,
+        p: Num,
     },
     Rows(Column<f64>),
+}
+
+/// An integer value as i64 (time and polarity columns in their stored types).
+trait AsI64: Copy {
+    fn as_i64(self) -> i64;
+}
+macro_rules! as_i64 {
+    ($($t:ty),*) => {$(impl AsI64 for $t {
+        #[inline]
+        fn as_i64(self) -> i64 {
+            self as i64
+        }
+    })*};
+}
+as_i64!(u8, i8, u32, u64, i64);
+
+/// A time or polarity column read in its stored integer type: HDF5's own type conversion
+/// (u32 → i64, u8 → i8) costs more than the decompression, so we convert while building events.
+enum Num {
+    U8(Column<u8>),
+    I8(Column<i8>),
+    U32(Column<u32>),
+    U64(Column<u64>),
+    I64(Column<i64>),
+}
+
+impl Num {
+    /// A time column: u32 and u64 as stored, anything else converted to i64 by HDF5.
+    fn open_time(file: &hdf5::File, path: &Path, kind: Dataset, name: &str) -> Result<Num> {
+        let dt = Self::dtype(file, path, kind, name)?;
+        Ok(if dt.is::<u32>() {
+            Num::U32(Column::open(file, path, kind, name, 1)?)
+        } else if dt.is::<u64>() {
+            Num::U64(Column::open(file, path, kind, name, 1)?)
+        } else {
+            Num::I64(Column::open(file, path, kind, name, 1)?)
+        })
+    }
+
+    /// A polarity column: u8 as stored, anything else converted to i8 by HDF5.
+    fn open_polarity(file: &hdf5::File, path: &Path, kind: Dataset, name: &str) -> Result<Num> {
+        let dt = Self::dtype(file, path, kind, name)?;
+        Ok(if dt.is::<u8>() {
+            Num::U8(Column::open(file, path, kind, name, 1)?)
+        } else {
+            Num::I8(Column::open(file, path, kind, name, 1)?)
+        })
+    }
+
+    fn dtype(file: &hdf5::File, path: &Path, kind: Dataset, name: &str) -> Result<hdf5::Datatype> {
+        h5::dataset(file, path, kind, name)?
+            .dtype()
+            .map_err(|e| DatasetError::new(Some(kind), path, format!("dataset `{name}`: {e}")))
+    }
+
+    fn len(&self) -> u64 {
+        match self {
+            Num::U8(c) => c.len,
+            Num::I8(c) => c.len,
+            Num::U32(c) => c.len,
+            Num::U64(c) => c.len,
+            Num::I64(c) => c.len,
+        }
+    }
+
+    fn read(&mut self, start: u64, count: u64) -> std::result::Result<(), String> {
+        match self {
+            Num::U8(c) => c.read(start, count),
+            Num::I8(c) => c.read(start, count),
+            Num::U32(c) => c.read(start, count),
+            Num::U64(c) => c.read(start, count),
+            Num::I64(c) => c.read(start, count),
+        }
+    }
+
+    fn get(&mut self, i: u64) -> std::result::Result<i64, String> {
+        match self {
+            Num::U8(c) => c.get(i).map(AsI64::as_i64),
+            Num::I8(c) => c.get(i).map(AsI64::as_i64),
+            Num::U32(c) => c.get(i).map(AsI64::as_i64),
+            Num::U64(c) => c.get(i).map(AsI64::as_i64),
+            Num::I64(c) => c.get(i),
+        }
+    }
+}
+
+/// What one run of [`push_split`] met.
+struct Pushed {
+    last: i64,
+    dropped: u64,
+    /// Buffer index and time of an event earlier than its predecessor.
+    bad: Option<(usize, i64)>,
+}
+
+/// Builds events from rows `range` of split columns (monomorphised per stored type pair).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
+fn push_split<T: AsI64, P: AsI64>(
+    x: &[u16],
+    y: &[u16],
+    t: &[T],
+    p: &[P],
+    range: std::ops::Range<usize>,
+    (w, h, off): (u16, u16, i64),
+    mut last: i64,
+    out: &mut Vec<Event>,
+) -> Pushed {
+    let mut dropped = 0;
+    let (x, y, t, p) = (
+        &x[range.clone()],
+        &y[range.clone()],
+        &t[range.clone()],
+        &p[range.clone()],
+    );
+    for k in 0..t.len() {
+        let tt = t[k].as_i64().saturating_add(off);
+        if tt < last {
+            return Pushed {
+                last,
+                dropped,
+                bad: Some((range.start + k, tt)),
+            };
+        }
+        last = tt;
+        let (xx, yy) = (x[k], y[k]);
+        if xx >= w || yy >= h {
+            dropped += 1;
+            continue;
+        }
+        out.push(Event::new(
+            tt,
+            xx,
+            yy,
+            Polarity::from_bit((p[k].as_i64() > 0) as u32),
+        ));
+    }
+    Pushed {
+        last,
+        dropped,
+        bad: None,
+    }
 }
 
 /// Reads one camera's events from an HDF5 file in order, a hyperslab at a time.
@@ -129,24 +270,25 @@ impl H5EventReader {
             Columns::Split { x, y, t, p } => Cols::Split {
                 x: Column::open(&file, path, dataset, x, 1)?,
                 y: Column::open(&file, path, dataset, y, 1)?,
-                t: Column::open(&file, path, dataset, t, 1)?,
-                p: Column::open(&file, path, dataset, p, 1)?,
+                t: Num::open_time(&file, path, dataset, t)?,
+                p: Num::open_polarity(&file, path, dataset, p)?,
             },
             Columns::Rows(name) => Cols::Rows(Column::open(&file, path, dataset, name, 4)?),
         };
         let len = match &cols {
             Cols::Split { x, y, t, p } => {
-                if !(x.len == y.len && y.len == t.len && t.len == p.len) {
+                let (tl, pl) = (t.len(), p.len());
+                if !(x.len == y.len && y.len == tl && tl == pl) {
                     return Err(DatasetError::new(
                         Some(dataset),
                         path,
                         format!(
                             "event columns differ in length: x {}, y {}, t {}, p {}",
-                            x.len, y.len, t.len, p.len
+                            x.len, y.len, tl, pl
                         ),
                     ));
                 }
-                t.len
+                tl
             }
             Cols::Rows(r) => r.len,
         };
@@ -327,25 +469,33 @@ impl H5EventReader {
             let mut bad: Option<(usize, i64)> = None;
             match &self.cols {
                 Cols::Split { x, y, t, p } => {
-                    for k in i0..i0 + take {
-                        let tt = t.buf[k].saturating_add(off);
-                        if tt < last {
-                            bad = Some((k, tt));
-                            break;
+                    let (xb, yb) = (&x.buf[..], &y.buf[..]);
+                    let args = (w, h, off);
+                    let r = i0..i0 + take;
+                    let pushed = match (t, p) {
+                        (Num::U32(t), Num::U8(p)) => {
+                            push_split(xb, yb, &t.buf, &p.buf, r, args, last, out)
                         }
-                        last = tt;
-                        let (xx, yy) = (x.buf[k], y.buf[k]);
-                        if xx >= w || yy >= h {
-                            dropped += 1;
-                            continue;
+                        (Num::U32(t), Num::I8(p)) => {
+                            push_split(xb, yb, &t.buf, &p.buf, r, args, last, out)
                         }
-                        out.push(Event::new(
-                            tt,
-                            xx,
-                            yy,
-                            Polarity::from_bit((p.buf[k] > 0) as u32),
-                        ));
-                    }
+                        (Num::U64(t), Num::U8(p)) => {
+                            push_split(xb, yb, &t.buf, &p.buf, r, args, last, out)
+                        }
+                        (Num::U64(t), Num::I8(p)) => {
+                            push_split(xb, yb, &t.buf, &p.buf, r, args, last, out)
+                        }
+                        (Num::I64(t), Num::U8(p)) => {
+                            push_split(xb, yb, &t.buf, &p.buf, r, args, last, out)
+                        }
+                        (Num::I64(t), Num::I8(p)) => {
+                            push_split(xb, yb, &t.buf, &p.buf, r, args, last, out)
+                        }
+                        _ => unreachable!("time columns open as u32/u64/i64, polarities as u8/i8"),
+                    };
+                    last = pushed.last;
+                    dropped = pushed.dropped;
+                    bad = pushed.bad;
                 }
                 Cols::Rows(r) => {
                     for k in i0..i0 + take {
