@@ -198,3 +198,17 @@ fn libcaer_cmp_mcap_decodes_inside_the_sensor_in_order() {
     let (n, first, _, _) = replay(p);
     assert_eq!((n, first), (t.events, Some(a)));
 }
+
+#[test]
+fn bundled_sqlite_bag_matches_the_reference() {
+    // A copy of event_camera_codecs' evt3 trigger bag kept in the repository (tests/data/formats).
+    let p =
+        PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/formats/evt3_trigger.db3");
+    let s = inspect(&p, true, |_| {}).expect("readable");
+    let t = &s.topics[0];
+    assert_eq!((t.messages, t.events, t.triggers), (105, 82_469, 2));
+    assert_eq!(
+        t.sha256_canonical.as_deref(),
+        Some("8721ec1753c3cb9aadb3db1287486f9c2dd97d3bb74d949ae83becce9b208c93")
+    );
+}
