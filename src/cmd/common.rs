@@ -47,6 +47,8 @@ pub enum AnySource {
     Sim(Box<sim::SimSource>),
     /// Cameras on USB (`usb:`, `usb:SERIAL`, `usb:SERIAL_LEFT,SERIAL_RIGHT`).
     Usb(Box<usb::UsbSource>),
+    /// A dataset sequence folder with HDF5 events (DSEC, TUM-VIE, MVSEC, VECtor, M3ED).
+    Dataset(Box<datasets::DatasetSource>),
 }
 
 impl AnySource {
@@ -56,6 +58,7 @@ impl AnySource {
             AnySource::Replay(r) => r.as_mut(),
             AnySource::Sim(s) => s.as_mut(),
             AnySource::Usb(u) => u.as_mut(),
+            AnySource::Dataset(d) => d.as_mut(),
         }
     }
 
@@ -64,7 +67,7 @@ impl AnySource {
         match self {
             AnySource::Replay(r) => r.warnings(),
             AnySource::Usb(u) => u.warnings(),
-            AnySource::Sim(_) => Vec::new(),
+            AnySource::Sim(_) | AnySource::Dataset(_) => Vec::new(),
         }
     }
 }
@@ -104,10 +107,59 @@ impl SourceArgs {
                 sim::SimSource::new(config, self.live).with_context(|| format!("sim:{spec}"))?;
             return Ok(AnySource::Sim(Box::new(source)));
         }
+        self.open_with_sequence(files).map(|(s, _)| s)
+    }
+
+    /// [`SourceArgs::open`], also returning the dataset sequence when `files` named one (a
+    /// folder, or HDF5 event files).
+    pub fn open_with_sequence(
+        &self,
+        files: &[PathBuf],
+    ) -> Result<(AnySource, Option<datasets::Sequence>)> {
+        if let [one] = files
+            && one.to_str().is_some_and(|s| s.starts_with("sim:"))
+        {
+            return self.open(files).map(|s| (s, None));
+        }
         if self.live {
             bail!("--live applies to simulated sources (sim:SCENE); recordings replay losslessly");
         }
-        self.replay(files).map(|r| AnySource::Replay(Box::new(r)))
+        if let Some(seq) = detect_sequence(files)? {
+            let source = match &seq.events {
+                datasets::EventFiles::H5 { .. } => {
+                    let (start_us, duration_us) = self.window_us()?;
+                    AnySource::Dataset(Box::new(datasets::DatasetSource::new(
+                        seq.clone(),
+                        start_us,
+                        duration_us,
+                    )?))
+                }
+                datasets::EventFiles::Bag(bag) => {
+                    let mut args = self.clone();
+                    args.left.get_or_insert_with(|| bag.left_topic.clone());
+                    args.right.get_or_insert_with(|| bag.right_topic.clone());
+                    AnySource::Replay(Box::new(args.replay(std::slice::from_ref(&bag.path))?))
+                }
+            };
+            return Ok((source, Some(seq)));
+        }
+        Ok((AnySource::Replay(Box::new(self.replay(files)?)), None))
+    }
+
+    /// `--start` and `--duration` in µs, checked.
+    fn window_us(&self) -> Result<(i64, Option<i64>)> {
+        if !(self.start >= 0.0 && self.start.is_finite()) {
+            bail!(
+                "--start must be a non-negative number of seconds, got {}",
+                self.start
+            );
+        }
+        let duration_us = match self.duration {
+            Some(d) if !(d > 0.0 && d.is_finite()) => bail!("--duration must be positive, got {d}"),
+            Some(d) => Some((d * 1e6) as i64),
+            None => None,
+        };
+        Ok(((self.start * 1e6) as i64, duration_us))
     }
 
     /// A replay source over `files` (one file, or left and right files).
@@ -138,6 +190,51 @@ impl SourceArgs {
             start_offset_us: (self.start * 1e6) as i64,
             duration_us,
         }))
+    }
+}
+
+/// The dataset sequence `files` name: a folder (any folder is looked at as a sequence), or
+/// `.h5`/`.hdf5` event files. `None` for recordings (MCAP, bags, RAW files).
+pub fn detect_sequence(files: &[PathBuf]) -> Result<Option<datasets::Sequence>> {
+    let is_h5 = |p: &PathBuf| {
+        let n = p.to_string_lossy().to_ascii_lowercase();
+        n.ends_with(".h5") || n.ends_with(".hdf5")
+    };
+    let dir = matches!(files, [one] if one.is_dir());
+    if !dir && !files.iter().any(is_h5) {
+        return Ok(None);
+    }
+    Ok(Some(datasets::detect(files)?))
+}
+
+/// Prints what [`detect_sequence`] found (stderr, one line per item).
+pub fn print_sequence(seq: &datasets::Sequence) {
+    eprintln!(
+        "{}: {} sequence (tracker preset {})",
+        seq.root.display(),
+        seq.dataset.name(),
+        seq.preset.unwrap_or("unknown")
+    );
+    match &seq.events {
+        datasets::EventFiles::H5 { left, right } => {
+            eprintln!("  left events  {}", left.path.display());
+            eprintln!("  right events {}", right.path.display());
+        }
+        datasets::EventFiles::Bag(b) => eprintln!(
+            "  bag {} (topics {}, {})",
+            b.path.display(),
+            b.left_topic,
+            b.right_topic
+        ),
+    }
+    if let Some(c) = &seq.calibration {
+        eprintln!("  calibration ({}) {}", c.format, c.as_arg());
+    }
+    if let Some(g) = &seq.ground_truth {
+        eprintln!("  ground truth {} ({:?})", g.path.display(), g.format);
+    }
+    for n in &seq.notes {
+        eprintln!("  note: {n}");
     }
 }
 

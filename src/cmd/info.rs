@@ -10,7 +10,8 @@ use serde_json::{Value, json};
 /// Arguments of `sdevo info`.
 #[derive(Args, Debug)]
 pub struct InfoArgs {
-    /// Recording(s) to describe (MCAP, ROS 1 bag).
+    /// Recording(s) to describe (MCAP, ROS 1 bag), or dataset sequence folders (DSEC, TUM-VIE,
+    /// MVSEC, VECtor, M3ED, rpg/repacked bags).
     #[arg(required = true)]
     pub files: Vec<PathBuf>,
     /// Print one JSON object per file.
@@ -111,9 +112,158 @@ fn to_json(file: &std::path::Path, s: &RecordingSummary) -> Value {
     })
 }
 
+/// One camera of a dataset sequence: what the HDF5 file holds (and its canonical digest).
+fn dataset_camera(
+    seq: &datasets::Sequence,
+    id: &str,
+    cam: &datasets::H5Camera,
+    digest: bool,
+) -> Result<Value> {
+    use sha2::Digest;
+    let (w, h) = seq.dataset.sensor_size().unwrap_or((u16::MAX, u16::MAX));
+    let mut r = datasets::H5EventReader::open(&cam.path, seq.dataset, &cam.layout, w, h)?;
+    let range = r.time_range()?;
+    let dur = range.map(|(a, b)| (b - a) as f64 * 1e-6).unwrap_or(0.0);
+    let mut c = json!({
+        "camera": id,
+        "file": cam.path.display().to_string(),
+        "width": w,
+        "height": h,
+        "events": r.len(),
+        "t_offset_us": r.t_offset_us(),
+        "ms_index": r.has_index(),
+        "t_start_us": range.map(|x| x.0),
+        "t_end_us": range.map(|x| x.1),
+        "duration_s": dur,
+        "event_rate_hz": if dur > 0.0 { r.len() as f64 / dur } else { 0.0 },
+        "rectify_map": cam.rectify_map.as_ref().map(|p| p.display().to_string()),
+    });
+    if digest {
+        let mut sha = sha2::Sha256::new();
+        let mut buf = Vec::with_capacity(datasets::CHUNK_EVENTS as usize);
+        loop {
+            buf.clear();
+            if r.read_into(&mut buf, datasets::CHUNK_EVENTS as usize)? == 0 {
+                break;
+            }
+            for e in &buf {
+                sha.update((e.t as u64).to_le_bytes());
+                sha.update(e.x.to_le_bytes());
+                sha.update(e.y.to_le_bytes());
+                sha.update([e.polarity.bit()]);
+            }
+        }
+        c["out_of_sensor"] = json!(r.take_out_of_sensor());
+        c["sha256_canonical"] = json!(format!("{:x}", sha.finalize()));
+    }
+    Ok(c)
+}
+
+/// Describes a dataset sequence; returns the bag to inspect next when the events are in one.
+fn dataset_info(seq: &datasets::Sequence, args: &InfoArgs) -> Result<Option<PathBuf>> {
+    let mut cameras = Vec::new();
+    if let datasets::EventFiles::H5 { left, right } = &seq.events {
+        cameras.push(dataset_camera(seq, "left", left, args.digest)?);
+        cameras.push(dataset_camera(seq, "right", right, args.digest)?);
+    }
+    let gt = seq.load_ground_truth()?;
+    let j = json!({
+        "sequence": seq.root.display().to_string(),
+        "dataset": seq.dataset.name(),
+        "preset": seq.preset,
+        "cameras": cameras,
+        "bag": match &seq.events {
+            datasets::EventFiles::Bag(b) => json!({"file": b.path.display().to_string(),
+                "left_topic": b.left_topic, "right_topic": b.right_topic}),
+            _ => Value::Null,
+        },
+        "calibration": seq.calibration.as_ref().map(|c| json!({"format": c.format, "files": c.as_arg()})),
+        "ground_truth": seq.ground_truth.as_ref().map(|g| json!({
+            "file": g.path.display().to_string(),
+            "format": format!("{:?}", g.format),
+            "convention": format!("{:?}", g.convention),
+            "poses": gt.as_ref().map(|x| x.poses.len()),
+            "t_start_s": gt.as_ref().and_then(|x| x.poses.first()).map(|p| p.t),
+            "t_end_s": gt.as_ref().and_then(|x| x.poses.last()).map(|p| p.t),
+        })),
+        "notes": seq.notes.iter().chain(gt.iter().flat_map(|g| g.notes.iter())).collect::<Vec<_>>(),
+    });
+    if args.json {
+        println!("{j}");
+    } else {
+        println!(
+            "{}: {} sequence, tracker preset {}",
+            seq.root.display(),
+            seq.dataset.name(),
+            seq.preset.unwrap_or("unknown (choose by hand)")
+        );
+        for c in &cameras {
+            println!(
+                "  {:<5} {}  {}x{}  {} events over {:.3} s = {:.2} Mev/s, t_offset {} µs, {}",
+                c["camera"].as_str().unwrap_or(""),
+                c["file"].as_str().unwrap_or(""),
+                c["width"],
+                c["height"],
+                c["events"],
+                c["duration_s"].as_f64().unwrap_or(0.0),
+                c["event_rate_hz"].as_f64().unwrap_or(0.0) / 1e6,
+                c["t_offset_us"],
+                if c["ms_index"].as_bool() == Some(true) { "ms index" } else { "no ms index" },
+            );
+            if let Some(m) = c["rectify_map"].as_str() {
+                println!("        rectify map {m}");
+            }
+            if let Some(h) = c["sha256_canonical"].as_str() {
+                println!("        sha256_canonical {h}");
+            }
+        }
+        if let Some(b) = j["bag"].as_object() {
+            println!(
+                "  bag {} (topics {}, {})",
+                b["file"].as_str().unwrap_or(""),
+                b["left_topic"].as_str().unwrap_or(""),
+                b["right_topic"].as_str().unwrap_or("")
+            );
+        }
+        match &seq.calibration {
+            Some(c) => println!("  calibration ({}) {}", c.format, c.as_arg()),
+            None => println!("  calibration: none found"),
+        }
+        if let Some(g) = &j["ground_truth"].as_object() {
+            println!(
+                "  ground truth {} ({}, {}): {} poses, {:.3}–{:.3} s",
+                g["file"].as_str().unwrap_or(""),
+                g["format"].as_str().unwrap_or(""),
+                g["convention"].as_str().unwrap_or(""),
+                g["poses"],
+                g["t_start_s"].as_f64().unwrap_or(0.0),
+                g["t_end_s"].as_f64().unwrap_or(0.0)
+            );
+        }
+        for n in j["notes"].as_array().into_iter().flatten() {
+            println!("  note: {}", n.as_str().unwrap_or(""));
+        }
+    }
+    Ok(match &seq.events {
+        datasets::EventFiles::Bag(b) => Some(b.path.clone()),
+        datasets::EventFiles::H5 { .. } => None,
+    })
+}
+
 /// Runs `sdevo info`.
 pub fn run(args: &InfoArgs, quiet: bool) -> Result<()> {
     for file in &args.files {
+        let bag;
+        let file = match super::common::detect_sequence(std::slice::from_ref(file))? {
+            Some(seq) => match dataset_info(&seq, args)? {
+                Some(b) => {
+                    bag = b;
+                    &bag
+                }
+                None => continue,
+            },
+            None => file,
+        };
         if !file.exists() {
             anyhow::bail!("{}: no such file", file.display());
         }

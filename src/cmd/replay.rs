@@ -14,7 +14,8 @@ use super::common::{SourceArgs, parse_sync};
 /// Arguments of `sdevo replay`.
 #[derive(Args, Debug)]
 pub struct ReplayArgs {
-    /// One recording with both cameras, two (left then right), or `sim:SCENE[:CAMERA[:SEED]]`.
+    /// One recording with both cameras, two (left then right), a dataset sequence folder
+    /// (DSEC, TUM-VIE, MVSEC, VECtor, M3ED, rpg/repacked bags), or `sim:SCENE[:CAMERA[:SEED]]`.
     #[arg(required = true, num_args = 1..=2)]
     pub files: Vec<PathBuf>,
     #[command(flatten)]
@@ -42,7 +43,12 @@ pub fn run(args: &ReplayArgs, quiet: bool) -> Result<()> {
     if args.window_ms == 0 {
         bail!("--window-ms must be positive");
     }
-    let mut any = args.source.open(&args.files)?;
+    let (mut any, sequence) = args.source.open_with_sequence(&args.files)?;
+    if let Some(seq) = &sequence
+        && !quiet
+    {
+        super::common::print_sequence(seq);
+    }
     let source = any.as_source();
     let info = source.open().context("opening the recording")?.clone();
     let mapping = parse_sync(&args.sync, info.shared_clock)?;
