@@ -1,4 +1,4 @@
-"""DEVO training on our simulator's cache (spec/tracker.md §13), PyTorch, CPU or GPU.
+"""DEVO training on our simulator's cache (spec/tracker.md §13), PyTorch on the CPU.
 
     training/.venv/bin/python training/train.py --cache training/cache --run training/runs/lite \
         --size lite --steps 20000

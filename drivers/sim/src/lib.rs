@@ -443,6 +443,50 @@ impl Simulator {
         Some([(b[0] - a[0]) * s, (b[1] - a[1]) * s])
     }
 
+    /// `world_from_rect_left` at `t_us`: the pose of the **rectified** left camera (the frame the
+    /// tracker estimates; it shares the raw left camera's centre and differs by the rectifying
+    /// rotation of [`calib::StereoRig::rect_from_cam`]).
+    pub fn world_from_rect_left(&self, t_us: i64) -> Isometry3<f64> {
+        let r = self.stereo.rect_from_cam(CameraId::Left).transpose(); // cam_from_rect
+        let cam_from_rect = nalgebra::UnitQuaternion::from_matrix(&r);
+        self.world_from_cam(CameraId::Left, t_us)
+            * Isometry3::from_parts(nalgebra::Translation3::identity(), cam_from_rect)
+    }
+
+    /// Dense ground-truth z-depth of the **rectified** left image at `t_us`, sampled every
+    /// `step` rectified pixels: entry `(v, u)` (row-major, `ceil(H/step) × ceil(W/step)`) is the
+    /// depth, metres along the rectified optical axis, of the surface seen through rectified
+    /// pixel `(step·u, step·v)`; `0.0` where the ray hits nothing (sky). Returns
+    /// `(columns, rows, depths)`. With `step = 4` this is the tracker's ¼-resolution grid under
+    /// its convention that feature pixel `f` sits at full-resolution coordinate `4f`.
+    pub fn rectified_depth(&self, t_us: i64, step: usize) -> (usize, usize, Vec<f32>) {
+        let step = step.max(1);
+        let (w, h) = self.stereo.rectified_size();
+        let (cols, rows) = ((w as usize).div_ceil(step), (h as usize).div_ceil(step));
+        let k = self.stereo.rectified(CameraId::Left);
+        let cam_from_rect = self.stereo.rect_from_cam(CameraId::Left).transpose();
+        let world_from_cam = self.world_from_cam(CameraId::Left, t_us);
+        let origin = world_from_cam.translation.vector;
+        let t_s = t_us as f64 * 1e-6;
+        let mut out = Vec::with_capacity(cols * rows);
+        for v in 0..rows {
+            for u in 0..cols {
+                let ray_rect = Vector3::new(
+                    ((u * step) as f64 - k.cx) / k.fx,
+                    ((v * step) as f64 - k.cy) / k.fy,
+                    1.0,
+                );
+                let dir = world_from_cam.rotation * (cam_from_rect * ray_rect).normalize();
+                let z = self
+                    .scene
+                    .cast(&origin, &dir, t_s, 0.01)
+                    .map_or(0.0, |hit| hit.distance_m / ray_rect.norm());
+                out.push(z as f32);
+            }
+        }
+        (cols, rows, out)
+    }
+
     /// Log irradiance `ln(E + log_eps)` of camera `id` rendered at `t_us` (row-major, W×H).
     pub fn render_log(&self, id: CameraId, t_us: i64) -> Vec<f32> {
         let rays = &self.rays[id.index()];

@@ -460,3 +460,50 @@ fn live_mode_paces_sensor_time_to_wall_time() {
         "stop ends the streams"
     );
 }
+
+/// The rectified depth map and the rectified-camera pose agree with the raw-pixel depth query:
+/// a point placed at the map's depth along a rectified pixel's ray, moved to the world with
+/// `world_from_rect_left`, lands on the raw left pixel whose `depth` is that point's raw z.
+#[test]
+fn rectified_depth_map_matches_raw_depth_queries() {
+    let sim = Simulator::new(small_room(5)).unwrap();
+    let t_us = 60_000;
+    let (cols, rows, depth) = sim.rectified_depth(t_us, 4);
+    let (w, h) = sim.stereo_rig().rectified_size();
+    assert_eq!(
+        (cols, rows),
+        ((w as usize).div_ceil(4), (h as usize).div_ceil(4))
+    );
+    assert_eq!(depth.len(), cols * rows);
+    let k = sim.stereo_rig().rectified(CameraId::Left);
+    let world_from_rect = sim.world_from_rect_left(t_us);
+    let cam_from_world = sim.world_from_cam(CameraId::Left, t_us).inverse();
+    let mut checked = 0;
+    for v in (1..rows - 1).step_by(3) {
+        for u in (1..cols - 1).step_by(3) {
+            let z = depth[v * cols + u] as f64;
+            assert!(z > 0.0, "room has no sky, yet ({u}, {v}) has depth {z}");
+            let (x, y) = ((4 * u) as f64, (4 * v) as f64);
+            let p_rect = Vector3::new((x - k.cx) / k.fx * z, (y - k.cy) / k.fy * z, z);
+            let p_cam =
+                cam_from_world.transform_point(&world_from_rect.transform_point(&p_rect.into()));
+            let Some(raw) = sim.rig().lens(CameraId::Left).project(&p_cam.coords) else {
+                continue;
+            };
+            let Some(z_raw) = sim.depth(CameraId::Left, raw, t_us) else {
+                continue;
+            };
+            // Depth edges: a neighbouring ray may hit another surface; compare relatively.
+            if (z_raw - p_cam.z).abs() < 1e-3 * p_cam.z {
+                checked += 1;
+            } else {
+                assert!(
+                    (z_raw - p_cam.z).abs() < 0.05 * p_cam.z,
+                    "({u}, {v}): raw depth {z_raw} vs rectified point z {}",
+                    p_cam.z
+                );
+            }
+        }
+    }
+    assert!(checked > 50, "only {checked} pixels matched exactly");
+}
