@@ -67,7 +67,11 @@ pub fn render(bus: &dyn Bus, json: bool) -> String {
             r.vendor,
             r.model,
             if r.serial.is_empty() { "?" } else { &r.serial },
-            if r.firmware.is_empty() { "?" } else { &r.firmware },
+            if r.firmware.is_empty() {
+                "?"
+            } else {
+                &r.firmware
+            },
             r.entry.speed.name(),
             r.entry.vid,
             r.entry.pid,
@@ -89,7 +93,10 @@ mod tests {
     #[test]
     fn empty_bus_explains_the_udev_rule() {
         let text = render(&ModelBus::new(Vec::new()), false);
-        assert!(text.contains("no event cameras found") && text.contains("udev"), "{text}");
+        assert!(
+            text.contains("no event cameras found") && text.contains("udev"),
+            "{text}"
+        );
         let v: Value = serde_json::from_str(&render(&ModelBus::new(Vec::new()), true)).unwrap();
         assert_eq!(v["cameras"].as_array().unwrap().len(), 0);
         assert!(v["message"].as_str().unwrap().contains("udev"));
