@@ -377,3 +377,70 @@ fn debug_print() {
         );
     }
 }
+
+#[test]
+fn runs_end_to_end_on_the_cpu_network_with_random_weights() {
+    use crate::net::{DevoNet, NetDims, StateDict, Threads};
+    use crate::track::frontend::DevoFrontEnd;
+    let net = DevoNet::from_state_dict(&StateDict::random(NetDims::OFFICIAL, 5)).unwrap();
+    let (w, h) = (96usize, 64usize);
+    let geom = StereoGeometry {
+        left: Intrinsics {
+            fx: 60.0,
+            fy: 60.0,
+            cx: 48.0,
+            cy: 32.0,
+        },
+        right: Intrinsics {
+            fx: 60.0,
+            fy: 60.0,
+            cx: 47.0,
+            cy: 32.0,
+        },
+        baseline_m: 0.1,
+        width: w,
+        height: h,
+    };
+    let cfg = TrackerConfig {
+        patches_per_frame: 8,
+        removal_window: 4,
+        optimization_window: 3,
+        patch_lifetime: 3,
+        search_range: 12,
+        init_frames: 3,
+        init_updates: 2,
+        // Random weights give arbitrary deltas; accept every frame.
+        motion_probe_thresh: 0.0,
+        ..TrackerConfig::default()
+    };
+    let fe = DevoFrontEnd::new(net, Threads::Single, 1234);
+    let mut tr = Tracker::new(cfg, geom, fe).unwrap();
+    let mut rng = SplitMix64(3);
+    let n = 5 * w * h;
+    for f in 0..10 {
+        let mut l = vec![0.0f32; n];
+        let mut r = vec![0.0f32; n];
+        for v in l.iter_mut().chain(r.iter_mut()) {
+            let u = rng.next_uniform();
+            if u < 0.2 {
+                *v = (u * 10.0 - 1.0) as f32;
+            }
+        }
+        let rep = tr.step(f * 100_000, &l, &r).unwrap();
+        assert_eq!(rep.outcome, FrameOutcome::Keyframe);
+        if f >= 2 {
+            assert!(rep.initialised || rep.lost);
+        }
+    }
+    let traj = tr.finish();
+    assert_eq!(traj.len(), 10);
+    for s in &traj {
+        let p = s.world_from_cam;
+        assert!(
+            p.translation
+                .iter()
+                .chain(&p.rotation.quat_xyzw)
+                .all(|v| v.is_finite())
+        );
+    }
+}
