@@ -91,5 +91,40 @@ proptest! {
     fn packets_any_bytes(bytes in prop::collection::vec(any::<u8>(), 0..512)) {
         let _ = EventPacket::from_cdr(&bytes);
         let _ = event_packet_from_ros1(&bytes);
+        let _ = recording::ros2::event_array_from_ros1(&bytes);
+    }
+
+    #[test]
+    fn flipped_bytes_in_a_sqlite_bag(flips in prop::collection::vec((any::<prop::sample::Index>(), any::<u8>()), 1..8), cut in any::<prop::sample::Index>()) {
+        let mut b = std::fs::read(Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tests/data/formats/evt3_trigger.db3"))
+            .expect("bundled db3");
+        // Flips land in the first pages (header, schema, topics, b-tree roots) half of the time.
+        for (i, v) in flips {
+            let n = if v & 1 == 0 { b.len().min(16384) } else { b.len() };
+            let k = i.index(n);
+            b[k] ^= v | 1;
+        }
+        let keep = cut.index(b.len() + 1);
+        b.truncate(keep.max(b.len() / 2));
+        scan(b);
+    }
+
+    #[test]
+    fn aedat_magic_then_garbage(tail in prop::collection::vec(any::<u8>(), 0..2048), piece in 1usize..64) {
+        use formats::Decoder;
+        let mut b = recording::aedat::MAGIC.to_vec();
+        b.extend(tail);
+        if let Ok(h) = recording::aedat::parse_header(&b) {
+            let mut d = recording::aedat::AedatDecoder::new(&h);
+            let mut batch = events::EventBatch::with_capacity(events::CameraId::Left, 16);
+            for p in b[h.payload_offset..].chunks(piece) {
+                let mut p = p;
+                while !p.is_empty() {
+                    batch.clear();
+                    let n = d.decode(p, &mut batch);
+                    p = &p[n..];
+                }
+            }
+        }
     }
 }
