@@ -442,12 +442,19 @@ impl<F: FrontEnd> Tracker<F> {
         Ok(())
     }
 
-    fn normalise(&mut self, left: &[f32], right: &[f32]) {
+    /// Copies and normalises both grids; returns their non-zero counts (normalisation keeps
+    /// zeros and non-zeros apart, so this is the raw grids' count too).
+    fn normalise(&mut self, left: &[f32], right: &[f32]) -> (usize, usize) {
         self.norm_left.copy_from_slice(left);
         self.norm_right.copy_from_slice(right);
         if self.cfg.norm == "std" {
-            normalize_std(&mut self.norm_left);
-            normalize_std(&mut self.norm_right);
+            (
+                normalize_std(&mut self.norm_left).nonzero,
+                normalize_std(&mut self.norm_right).nonzero,
+            )
+        } else {
+            let nonzero = |v: &[f32]| v.iter().filter(|&&x| x != 0.0).count();
+            (nonzero(left), nonzero(right))
         }
     }
 
@@ -484,8 +491,9 @@ impl<F: FrontEnd> Tracker<F> {
             ba: None,
             timings,
         };
-        let nonzero = |v: &[f32]| v.iter().filter(|&&x| x != 0.0).count();
-        let (nz_left, nz_right) = (nonzero(voxel_left), nonzero(voxel_right));
+        let t0 = Instant::now();
+        let (nz_left, nz_right) = self.normalise(voxel_left, voxel_right);
+        timings.voxels_us = us(t0);
         // §7 step 2: the first-frame rule.
         if self.kfs.is_empty()
             && (nz_left as f64) < self.cfg.first_frame_min_nonzero * voxel_left.len() as f64
@@ -499,9 +507,6 @@ impl<F: FrontEnd> Tracker<F> {
             report.timings.total_us = us(t_start);
             return Ok(report);
         }
-        let t0 = Instant::now();
-        self.normalise(voxel_left, voxel_right);
-        timings.voxels_us = us(t0);
 
         // §7 step 4: the left pass.
         let t0 = Instant::now();
@@ -715,16 +720,31 @@ impl<F: FrontEnd> Tracker<F> {
     /// The 9 reprojected pixels of patch `k` (slot `i`) into slot `j`, `[x0..x8, y0..y8]`
     /// (network-side, depth clamp `Z ≥ 0.1`, §6.2).
     fn reproject_patch(&self, rel: &Se3, k: usize, out: &mut [f32]) {
+        self.reproject_patch_m(&(rel.rotation.matrix(), rel.translation), k, out);
+    }
+
+    /// [`Self::reproject_patch`] with the rotation as a matrix (computed once per frame pair):
+    /// the homogeneous point is linear in the pixel, so the 9 pixels are the centre's point
+    /// plus multiples of two rotated offsets. Same result as `reproject_clamped` per pixel.
+    fn reproject_patch_m(&self, rt: &([[f64; 3]; 3], [f64; 3]), k: usize, out: &mut [f32]) {
+        let (r, t) = rt;
         let p = self.patches[k];
+        let i = &self.intr;
+        let u = (p.centre_px[0] - i.cx) / i.fx;
+        let v = (p.centre_px[1] - i.cy) / i.fy;
+        let d = p.inv_depth;
+        let c: [f64; 3] = std::array::from_fn(|a| r[a][0] * u + r[a][1] * v + r[a][2] + t[a] * d);
+        let dx: [f64; 3] = std::array::from_fn(|a| r[a][0] / i.fx);
+        let dy: [f64; 3] = std::array::from_fn(|a| r[a][1] / i.fy);
         for a in 0..3 {
+            let oy = a as f64 - 1.0;
             for b in 0..3 {
-                let px = [
-                    p.centre_px[0] + b as f64 - 1.0,
-                    p.centre_px[1] + a as f64 - 1.0,
-                ];
-                let q = reproject_clamped(&self.intr, rel, px, p.inv_depth);
-                out[a * 3 + b] = q[0] as f32;
-                out[9 + a * 3 + b] = q[1] as f32;
+                let ox = b as f64 - 1.0;
+                let x = c[0] + ox * dx[0] + oy * dy[0];
+                let y = c[1] + ox * dx[1] + oy * dy[1];
+                let z = (c[2] + ox * dx[2] + oy * dy[2]).max(0.1);
+                out[a * 3 + b] = (i.fx * x / z + i.cx) as f32;
+                out[9 + a * 3 + b] = (i.fy * y / z + i.cy) as f32;
             }
         }
     }
@@ -788,15 +808,16 @@ impl<F: FrontEnd> Tracker<F> {
         self.coords.resize(e * 18, 0.0);
         self.edge_refs.clear();
         let mut last_pair = (u32::MAX, u32::MAX);
-        let mut rel = Se3::IDENTITY;
+        let mut rt = ([[0.0; 3]; 3], [0.0; 3]);
         for idx in 0..e {
             let g = self.edges[idx];
             if (g.i, g.j) != last_pair {
-                rel = self.poses[g.j as usize] * self.poses[g.i as usize].inverse();
+                let rel = self.poses[g.j as usize] * self.poses[g.i as usize].inverse();
+                rt = (rel.rotation.matrix(), rel.translation);
                 last_pair = (g.i, g.j);
             }
             let mut c = [0.0f32; 18];
-            self.reproject_patch(&rel, g.k as usize, &mut c);
+            self.reproject_patch_m(&rt, g.k as usize, &mut c);
             self.coords[idx * 18..(idx + 1) * 18].copy_from_slice(&c);
             let (si, sj) = (self.kfs[g.i as usize], self.kfs[g.j as usize]);
             self.edge_refs.push(EdgeRef {

@@ -444,3 +444,37 @@ fn runs_end_to_end_on_the_cpu_network_with_random_weights() {
         );
     }
 }
+
+#[test]
+fn fast_patch_reprojection_matches_the_per_pixel_one() {
+    let mut tr = Tracker::new(
+        config(),
+        geometry(0.2),
+        GeometricFrontEnd::new(scene(0.8, 6.0, 0.0)),
+    )
+    .unwrap();
+    let v = voxels();
+    for f in 0..45 {
+        tr.step(100_000 * f, &v, &v).unwrap();
+    }
+    assert!(tr.is_initialised());
+    let m = tr.m;
+    for g in tr.edges.iter().step_by(97) {
+        let rel = tr.poses[g.j as usize] * tr.poses[g.i as usize].inverse();
+        let mut fast = [0.0f32; 18];
+        tr.reproject_patch(&rel, g.k as usize, &mut fast);
+        let p = tr.patches[g.k as usize];
+        assert!(g.k as usize / m == g.i as usize);
+        for a in 0..3 {
+            for b in 0..3 {
+                let px = [
+                    p.centre_px[0] + b as f64 - 1.0,
+                    p.centre_px[1] + a as f64 - 1.0,
+                ];
+                let q = reproject_clamped(&tr.intr, &rel, px, p.inv_depth);
+                assert!((fast[a * 3 + b] as f64 - q[0]).abs() < 1e-3);
+                assert!((fast[9 + a * 3 + b] as f64 - q[1]).abs() < 1e-3);
+            }
+        }
+    }
+}
