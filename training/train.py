@@ -692,6 +692,37 @@ def check():
     print("custom correlation (values and gradients) and vectorised update agree with devo_ref")
 
 
+@torch.no_grad()
+def _eval_model(model, cfg, n):
+    sampler = Sampler(cfg.cache, cfg, 12345)
+    random.seed(12345)
+    torch.manual_seed(12345)
+    rows = []
+    for _ in range(n):
+        sample = sampler.sample()
+        _, logs = forward_losses(model.eval(), sample, cfg, False)
+        rows.append((logs["flow"][0], logs["flow_last"], float(np.mean(logs["pose"])), logs["score"],
+                     logs.get("ate_rel", float("nan"))))
+    return np.array(rows)
+
+
+def evaluate(cfg):
+    """Same N samples (clips, frames, crops, patch draws, initial depths) through an untrained
+    model and through the run's checkpoint: mean losses side by side (no gradient)."""
+    ck = torch.load(os.path.join(cfg.run, "checkpoint.pth"), weights_only=False)
+    torch.manual_seed(cfg.seed)
+    fresh = build_model(ck["size"])
+    trained = build_model(ck["size"])
+    trained.load_state_dict(ck["model_state_dict"])
+    names = ["flow it0 (px)", "flow last (px)", "pose loss", "scorer loss", "ATE % of path"]
+    a = _eval_model(fresh, cfg, cfg.eval)
+    b = _eval_model(trained, cfg, cfg.eval)
+    print(f"{cfg.eval} fixed samples; untrained (seed {cfg.seed}) vs {cfg.run} at step {ck['steps']}")
+    for k, name in enumerate(names):
+        print(f"  {name:16s} {np.nanmean(a[:, k]):9.4f} -> {np.nanmean(b[:, k]):9.4f}   "
+              f"(median {np.nanmedian(a[:, k]):.4f} -> {np.nanmedian(b[:, k]):.4f})")
+
+
 # ---------------------------------------------------------------------------------------------
 
 def main():
@@ -722,13 +753,19 @@ def main():
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--export", metavar="OUT.safetensors", help="only export the run's weights and exit")
     ap.add_argument("--check", action="store_true", help="only run the self-checks")
+    ap.add_argument("--eval", type=int, default=0, metavar="N",
+                    help="only compare the run's checkpoint with an untrained model on N fixed samples")
     cfg = ap.parse_args()
     cfg.strides = [int(s) for s in cfg.strides.split(",")]
     torch.set_num_threads(cfg.threads)
     if cfg.check:
         return check()
+    if cfg.eval:
+        return evaluate(cfg)
     os.makedirs(cfg.run, exist_ok=True)
     ckpt_path = os.path.join(cfg.run, "checkpoint.pth")
+    random.seed(cfg.seed)
+    torch.manual_seed(cfg.seed)  # also fixes the initial weights
     model = build_model(cfg.size)
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.wd)
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, cfg.steps + 100, pct_start=0.01,
@@ -745,9 +782,6 @@ def main():
         random.setstate(ck["py_rng"])
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed {ckpt_path} at step {step}", flush=True)
-    else:
-        random.seed(cfg.seed)
-        torch.manual_seed(cfg.seed)
     if cfg.export:
         export_safetensors(model, cfg.export)
         print(f"wrote {cfg.export} ({cfg.size}, step {step})")
