@@ -324,10 +324,15 @@ pub fn run(a: &EvalArgs, quiet: bool) -> Result<()> {
     println!("{}", stats_line("ATE [m]", &ev.ate.stats, 1.0));
     match &ev.rpe {
         Ok(r) => {
+            let unit = match a.delta_unit {
+                DeltaUnitArg::F => "frames",
+                DeltaUnitArg::M => "m",
+                DeltaUnitArg::D => "deg",
+                DeltaUnitArg::R => "rad",
+            };
             println!(
-                "RPE: delta {} {:?}, {} pairs",
+                "RPE: delta {} {unit}, {} pairs, alignment {mode}",
                 a.delta,
-                a.delta_unit,
                 r.pairs.len()
             );
             println!("{}", stats_line("RPE trans [m]", &r.trans, 1.0));
