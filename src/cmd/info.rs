@@ -20,6 +20,10 @@ pub struct InfoArgs {
     /// Add `sha256_canonical` per camera (SHA-256 over {t:u64,x:u16,y:u16,p:u8} LE records).
     #[arg(long)]
     pub digest: bool,
+    /// For a dataset sequence: write its ground truth, converted to TUM `world_from_left_camera`
+    /// (datasets.md §6.8 frame fixes applied), to this file (input for `sdevo eval`).
+    #[arg(long, value_name = "FILE")]
+    pub write_gt: Option<PathBuf>,
 }
 
 fn camera_role(
@@ -167,6 +171,14 @@ fn dataset_info(seq: &datasets::Sequence, args: &InfoArgs) -> Result<Option<Path
         cameras.push(dataset_camera(seq, "right", right, args.digest)?);
     }
     let gt = seq.load_ground_truth()?;
+    if let Some(out) = &args.write_gt {
+        let Some(g) = &gt else {
+            anyhow::bail!("{}: no ground truth found to write", seq.root.display());
+        };
+        let f = std::fs::File::create(out).with_context(|| format!("{}", out.display()))?;
+        datasets::gt::write_tum(std::io::BufWriter::new(f), &g.poses)
+            .with_context(|| format!("writing {}", out.display()))?;
+    }
     let j = json!({
         "sequence": seq.root.display().to_string(),
         "dataset": seq.dataset.name(),
@@ -208,7 +220,11 @@ fn dataset_info(seq: &datasets::Sequence, args: &InfoArgs) -> Result<Option<Path
                 c["duration_s"].as_f64().unwrap_or(0.0),
                 c["event_rate_hz"].as_f64().unwrap_or(0.0) / 1e6,
                 c["t_offset_us"],
-                if c["ms_index"].as_bool() == Some(true) { "ms index" } else { "no ms index" },
+                if c["ms_index"].as_bool() == Some(true) {
+                    "ms index"
+                } else {
+                    "no ms index"
+                },
             );
             if let Some(m) = c["rectify_map"].as_str() {
                 println!("        rectify map {m}");
