@@ -66,11 +66,7 @@ impl Oracle {
         }; 2];
         for id in [CameraId::Left, CameraId::Right] {
             let m = rig.rect_from_cam(id);
-            for r in 0..3 {
-                for c in 0..3 {
-                    rect[idx(id)][r][c] = m[(r, c)];
-                }
-            }
+            rect[idx(id)] = std::array::from_fn(|r| std::array::from_fn(|c| m[(r, c)]));
             let p = rig.rectified(id);
             pin[idx(id)] = Intrinsics {
                 fx: p.fx,
@@ -202,7 +198,7 @@ impl FrontEnd for Oracle {
         let s = slot as usize;
         self.slot_t[s] = t_us;
         let (w, h) = (self.grid.w as f64, self.grid.h as f64);
-        for p in 0..self.m {
+        for (p, centre) in centres.iter_mut().enumerate().take(self.m) {
             // Like the learned selector, prefer patches on structure: retry sky pixels a few times.
             let mut pick = ([1.0, 1.0], None);
             for _ in 0..8 {
@@ -213,7 +209,7 @@ impl FrontEnd for Oracle {
                     break;
                 }
             }
-            centres[p] = [pick.0[0] as f32, pick.0[1] as f32];
+            *centre = [pick.0[0] as f32, pick.0[1] as f32];
             self.points[s * self.m + p] = pick.1;
         }
         if self.cache.len() > 2_000_000 {
