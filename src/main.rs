@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod cmd;
 mod plot;
+mod runtime;
 
 /// Stereo deep event-camera visual odometry: drivers, recording, replay and tracking.
 #[derive(Parser, Debug)]
@@ -24,8 +25,11 @@ enum Command {
     Info(cmd::info::InfoArgs),
     /// List attached event cameras: vendor, model, serial, firmware, USB speed, sync.
     Devices(cmd::devices::DevicesArgs),
-    /// Play a recording through the live code path (rings and stereo synchroniser).
+    /// Play a recording through the live code path (rings and stereo synchroniser); with -o or
+    /// --weights, track it.
     Replay(cmd::replay::ReplayArgs),
+    /// Track a source (recordings, `sim:SCENE`, cameras) to metric poses at the window rate.
+    Run(cmd::replay::ReplayArgs),
     /// Copy a source into sdevo's recording format (rosbag2-compatible MCAP).
     Record(cmd::record::RecordArgs),
     /// Inspect a stereo calibration; check rectification on a recording.
@@ -44,6 +48,7 @@ fn main() -> ExitCode {
         Command::Info(a) => cmd::info::run(a, cli.quiet),
         Command::Devices(a) => cmd::devices::run(a, cli.quiet),
         Command::Replay(a) => cmd::replay::run(a, cli.quiet),
+        Command::Run(a) => cmd::replay::run_tracking(a, cli.quiet),
         Command::Record(a) => cmd::record::run(a, cli.quiet),
         Command::Calib(a) => cmd::calib::run(a, cli.quiet),
         Command::Simulate(a) => cmd::simulate::run(a, cli.quiet),

@@ -9,3 +9,4 @@ pub mod net;
 pub mod record;
 pub mod replay;
 pub mod simulate;
+pub mod track;

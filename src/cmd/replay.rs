@@ -33,13 +33,55 @@ pub struct ReplayArgs {
     /// Right-to-left time mapping: auto, shared, triggers, first-events or offset:US.
     #[arg(long, default_value = "auto")]
     pub sync: String,
-    /// One JSON object per window, then a summary object.
+    /// One JSON object per window (per pose when tracking), then a summary object.
     #[arg(long)]
     pub json: bool,
+    /// Tracking (any of -o, --record, --weights, --preset, --config, --stats-json turns it on).
+    #[command(flatten)]
+    pub track: super::track::TrackArgs,
+}
+
+/// Runs the tracker on the source of `args` (`sdevo run`, and `sdevo replay` asked for poses).
+pub fn run_tracking(args: &ReplayArgs, quiet: bool) -> Result<()> {
+    if args.window_ms == 0 {
+        bail!("--window-ms must be positive");
+    }
+    let mut prepared = super::track::prepare(&args.track)?;
+    let (mut any, sequence) = args.source.open_with_sequence(&args.files)?;
+    let mut track = args.track.clone();
+    if let Some(seq) = &sequence {
+        if !quiet {
+            super::common::print_sequence(seq);
+        }
+        if let Some(p) = prepared.apply_dataset_preset(&track, seq.preset)?
+            && !quiet
+        {
+            eprintln!(
+                "using the {p} preset for this {} sequence",
+                seq.dataset.name()
+            );
+        }
+        if track.calib.is_none()
+            && let Some(cal) = &seq.calibration
+        {
+            track.calib = Some(cal.as_arg());
+        }
+    }
+    let opts = super::track::SourceOptions {
+        window_us: args.window_ms as i64 * 1000,
+        stall_timeout_us: args.stall_timeout_ms as i64 * 1000,
+        sync: args.sync.clone(),
+        speed: args.speed,
+        json: args.json,
+    };
+    super::track::run(&mut any, prepared, &track, &opts, quiet)
 }
 
 /// Runs `sdevo replay`.
 pub fn run(args: &ReplayArgs, quiet: bool) -> Result<()> {
+    if args.track.wanted() {
+        return run_tracking(args, quiet);
+    }
     if args.window_ms == 0 {
         bail!("--window-ms must be positive");
     }

@@ -8,13 +8,16 @@ use std::sync::Arc;
 use anyhow::{Context, Result, bail};
 use clap::Args;
 use events::{CameraId, EventBatch, SourceKind, StampedPose};
-use pipeline::net::{DevoNet, Threads};
-use pipeline::track::{DevoFrontEnd, FrameOutcome, Tracker, TrackerConfig};
+use pipeline::eval::{AlignOptions, Trajectory, TumRpeOptions, ate, tum_rpe};
+use pipeline::net::{DevoNet, StateDict, Threads};
+use pipeline::track::{DevoFrontEnd, FrameOutcome, FrontEnd, Tracker, TrackerConfig};
+use pipeline_gpu::Backend;
 use recording::{Recorder, RecorderConfig};
 use serde_json::json;
 use transport::{Pacer, RingConfig, StereoReceiver, SyncConfig, SystemClock};
 
 use super::common::{AnySource, parse_sync};
+use crate::plot::{EST_COLOR, GT_COLOR, Series};
 use crate::runtime::frames::{FrameBuilder, FrameOptions};
 use crate::runtime::sinks::{TrajectoryFile, pose_json};
 use crate::runtime::track::{LoopSummary, StepEvent, geometry, run_loop, stamped};
@@ -59,6 +62,17 @@ pub struct TrackArgs {
     /// Seed of the patch selection.
     #[arg(long, default_value_t = 1234)]
     pub seed: u64,
+    /// Network backend: `auto` (a hardware GPU when present, else the CPU), `cpu` or `gpu`
+    /// (any adapter, software Vulkan included).
+    #[arg(long, default_value = "auto")]
+    pub backend: String,
+    /// At the end, evaluate against ground truth: a TUM file, or (no value) the ground truth the
+    /// source carries (simulator, dataset folders). Prints ATE (SE(3)) and the TUM-script RPE.
+    #[arg(long, value_name = "GT.tum", num_args = 0..=1, default_missing_value = "")]
+    pub eval: Option<String>,
+    /// With --eval: draw estimate and ground truth (top view, axes against time) to this PNG.
+    #[arg(long, value_name = "OUT.png")]
+    pub plot: Option<PathBuf>,
 }
 
 impl TrackArgs {
@@ -70,6 +84,7 @@ impl TrackArgs {
             || self.stats_json.is_some()
             || self.preset.is_some()
             || self.config.is_some()
+            || self.eval.is_some()
     }
 
     /// The tracker configuration: preset (or the config file's `preset`), then the file's
@@ -125,6 +140,12 @@ impl TrackArgs {
             .with_context(|| format!("{what}: bad tracker configuration"))
     }
 
+    fn backend(&self) -> Result<Backend> {
+        self.backend
+            .parse::<Backend>()
+            .map_err(|e| anyhow::anyhow!("--backend {:?}: {e}", self.backend))
+    }
+
     fn threads(&self) -> Result<Threads> {
         match self.threads.as_str() {
             "all" => Ok(Threads::All),
@@ -134,15 +155,19 @@ impl TrackArgs {
     }
 }
 
-/// Loads the network weights named by `--weights`.
-pub fn load_weights(path: Option<&Path>) -> Result<DevoNet> {
+/// Loads the network weights named by `--weights` (checked as a complete DEVO network).
+pub fn load_weights(path: Option<&Path>) -> Result<StateDict> {
     let Some(path) = path else {
         bail!(
             "no network weights: pass --weights FILE (the official DEVO.pth, or safetensors exported by training/)"
         );
     };
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
-    DevoNet::from_bytes(&bytes).with_context(|| format!("{}: not usable weights", path.display()))
+    let sd = StateDict::from_bytes(&bytes)
+        .with_context(|| format!("{}: not usable weights", path.display()))?;
+    DevoNet::from_state_dict(&sd)
+        .with_context(|| format!("{}: not usable weights", path.display()))?;
+    Ok(sd)
 }
 
 /// Options of the source side, from the calling command.
@@ -163,7 +188,10 @@ pub struct SourceOptions {
 /// while).
 pub struct Prepared {
     config: TrackerConfig,
-    net: DevoNet,
+    weights: StateDict,
+    /// The preset came from the command line or the config file (a dataset's own preset then
+    /// does not replace it).
+    explicit_preset: bool,
 }
 
 /// Reads and checks the configuration and the weights.
@@ -171,10 +199,36 @@ pub fn prepare(args: &TrackArgs) -> Result<Prepared> {
     let config = args.tracker_config()?;
     config.validate()?;
     args.threads()?;
+    args.backend()?;
+    if args.plot.is_some() && args.eval.is_none() {
+        bail!("--plot needs --eval (the plot shows the estimate against ground truth)");
+    }
     Ok(Prepared {
         config,
-        net: load_weights(args.weights.as_deref())?,
+        weights: load_weights(args.weights.as_deref())?,
+        explicit_preset: args.preset.is_some() || args.config.is_some(),
     })
+}
+
+impl Prepared {
+    /// Uses a dataset's preset when none was given explicitly; returns its name if used.
+    pub fn apply_dataset_preset(
+        &mut self,
+        args: &TrackArgs,
+        preset: Option<&str>,
+    ) -> Result<Option<String>> {
+        let Some(p) = preset else { return Ok(None) };
+        if self.explicit_preset {
+            return Ok(None);
+        }
+        let with = TrackArgs {
+            preset: Some(p.to_string()),
+            ..args.clone()
+        };
+        self.config = with.tracker_config()?;
+        self.config.validate()?;
+        Ok(Some(p.to_string()))
+    }
 }
 
 /// Tracks `any` to the end; writes the outputs `args` asks for.
@@ -185,7 +239,9 @@ pub fn run(
     src: &SourceOptions,
     quiet: bool,
 ) -> Result<()> {
-    let Prepared { config, net } = prepared;
+    let Prepared {
+        config, weights, ..
+    } = prepared;
     let source = any.as_source();
     let info = source.open().context("opening the source")?.clone();
     if !info.is_stereo() {
@@ -216,17 +272,78 @@ pub fn run(
             src.window_us / 1000
         );
     }
-    let mut builder = FrameBuilder::new(&rig, frame_opts)?;
+    let builder = FrameBuilder::new(&rig, frame_opts)?;
     let geom = geometry(&rig);
+    let net_line = net_summary(&DevoNet::from_state_dict(&weights)?);
+    let (w, h) = builder.size();
+    let choice = pipeline_gpu::choose(
+        args.backend()?,
+        &weights,
+        pipeline_gpu::GpuConfig::tracker(h, w),
+    );
+    let use_gpu = match &choice {
+        Ok(c) => {
+            if !quiet {
+                eprintln!("{}", c.note);
+            }
+            c.gpu.is_some()
+        }
+        Err(e) => bail!("--backend {}: {e}", args.backend),
+    };
+    drop(choice);
+    let ctx = Context_ {
+        info: &info,
+        rig: &rig,
+        live,
+        net_line,
+    };
+    if use_gpu {
+        let max_edges = config.patches_per_frame * (config.patch_lifetime * 2 + 2) * 4
+            + config.patches_per_frame * config.removal_window * 2;
+        let front = match pipeline_gpu::GpuFrontEnd::new(weights.clone(), args.seed, max_edges) {
+            Ok(f) => Some(f),
+            Err(e) => {
+                eprintln!("warning: the GPU front end failed ({e}); running on the CPU");
+                None
+            }
+        };
+        if let Some(front) = front {
+            let tracker = Tracker::new(config, geom, front).context("setting up the tracker")?;
+            return track_with(any, tracker, builder, ctx, args, src, quiet);
+        }
+    }
+    let net = DevoNet::from_state_dict(&weights)?;
     let front = DevoFrontEnd::new(net, args.threads()?, args.seed);
-    let mut tracker = Tracker::new(config, geom, front).context("setting up the tracker")?;
+    let tracker = Tracker::new(config, geom, front).context("setting up the tracker")?;
+    track_with(any, tracker, builder, ctx, args, src, quiet)
+}
+
+/// What the generic part of a run needs to know about the source.
+struct Context_<'a> {
+    info: &'a events::SourceInfo,
+    rig: &'a calib::StereoRig,
+    live: bool,
+    net_line: String,
+}
+
+fn track_with<F: FrontEnd>(
+    any: &mut AnySource,
+    mut tracker: Tracker<F>,
+    mut builder: FrameBuilder,
+    ctx: Context_<'_>,
+    args: &TrackArgs,
+    src: &SourceOptions,
+    quiet: bool,
+) -> Result<()> {
+    let (info, rig, live) = (ctx.info, ctx.rig, ctx.live);
+    let source = any.as_source();
     let traj_file = match &args.output {
         Some(p) => Some(TrajectoryFile::create(p)?),
         None => None,
     };
     let mut recorder = match &args.record {
         Some(p) => Some(
-            Recorder::create(p, &info, RecorderConfig::default())
+            Recorder::create(p, info, RecorderConfig::default())
                 .with_context(|| format!("creating {}", p.display()))?,
         ),
         None => None,
@@ -254,7 +371,7 @@ pub fn run(
             info.name,
             if live { "live" } else { "replay" },
             rig.baseline_m(),
-            net_summary(tracker.front_end().net()),
+            ctx.net_line,
             tracker.config().patches_per_frame
         );
     }
@@ -376,6 +493,9 @@ pub fn run(
         rec.finish().context("finishing the recording")?;
     }
     report(&summary, &trajectory, poses_written, args, src.json, quiet)?;
+    if let Some(gt) = &args.eval {
+        evaluate_run(&trajectory, gt, info, args.plot.as_deref(), src.json, quiet)?;
+    }
     if sync_stats.stalled_windows > 0 && !quiet {
         eprintln!(
             "warning: {} windows had a stalled camera",
@@ -384,6 +504,104 @@ pub fn run(
     }
     for w in any.warnings() {
         eprintln!("warning: {w}");
+    }
+    Ok(())
+}
+
+/// `--eval`: ATE and the TUM-script RPE of the run against a TUM file or the source's own
+/// ground truth, and the optional plot.
+fn evaluate_run(
+    trajectory: &[StampedPose],
+    gt: &str,
+    info: &events::SourceInfo,
+    plot: Option<&Path>,
+    json: bool,
+    quiet: bool,
+) -> Result<()> {
+    let to_traj = |poses: &[StampedPose]| -> Result<Trajectory> {
+        let mut t = Trajectory::new();
+        for p in poses {
+            t.push(
+                p.t.0 as f64 * 1e-6,
+                p.pose.translation,
+                p.pose.rotation_xyzw,
+            )?;
+        }
+        Ok(t)
+    };
+    let (gt_traj, gt_name) = if gt.is_empty() {
+        if info.ground_truth.is_empty() {
+            bail!(
+                "--eval: {} carries no ground truth; give a TUM file (--eval GT.tum)",
+                info.name
+            );
+        }
+        (
+            to_traj(&info.ground_truth)?,
+            format!("the ground truth of {}", info.name),
+        )
+    } else {
+        let text = std::fs::read_to_string(gt).with_context(|| format!("reading {gt}"))?;
+        (
+            Trajectory::parse_tum(&text).with_context(|| format!("{gt}: not a TUM trajectory"))?,
+            gt.to_string(),
+        )
+    };
+    let est = to_traj(trajectory)?;
+    let r = ate(&gt_traj, &est, &AlignOptions::default())
+        .with_context(|| format!("ATE against {gt_name}"))?;
+    let tum = tum_rpe(&gt_traj, &est, &TumRpeOptions::default());
+    let path = gt_traj.path_length();
+    let pct = if path > 0.0 {
+        100.0 * r.stats.rmse / path
+    } else {
+        f64::NAN
+    };
+    if json {
+        println!(
+            "{}",
+            json!({"eval": {"ate_rmse_m": r.stats.rmse, "ate_percent_of_path": pct,
+                "gt_path_length_m": path, "matched_poses": r.matched_poses(),
+                "rpe_trans_cm_per_s": tum.as_ref().ok().map(|t| t.trans.mean * 100.0),
+                "ground_truth": gt_name}})
+        );
+    } else if !quiet {
+        eprintln!(
+            "ATE (SE(3) aligned) {:.4} m = {:.2} % of the {:.2} m ground-truth path over {} matched poses{}",
+            r.stats.rmse,
+            pct,
+            path,
+            r.matched_poses(),
+            match &tum {
+                Ok(t) => format!("; RPE {:.2} cm/s", t.trans.mean * 100.0),
+                Err(e) => format!("; RPE not computed ({e})"),
+            }
+        );
+    }
+    if let Some(p) = plot {
+        let est_pos: Vec<[f64; 3]> = r.aligned.estimate.iter().map(|q| q.translation).collect();
+        let gt_pos: Vec<[f64; 3]> = r.aligned.reference.iter().map(|q| q.translation).collect();
+        crate::plot::write_trajectory_png(
+            p,
+            &format!("sdevo vs ground truth (ATE {:.3} m)", r.stats.rmse),
+            &[
+                Series {
+                    label: "ground truth",
+                    stamps: &r.aligned.stamps,
+                    positions: &gt_pos,
+                    color: GT_COLOR,
+                },
+                Series {
+                    label: "sdevo (SE(3) aligned)",
+                    stamps: &r.aligned.stamps,
+                    positions: &est_pos,
+                    color: EST_COLOR,
+                },
+            ],
+        )?;
+        if !quiet {
+            eprintln!("plot written to {}", p.display());
+        }
     }
     Ok(())
 }
