@@ -117,7 +117,9 @@ impl SourceArgs {
         files: &[PathBuf],
     ) -> Result<(AnySource, Option<datasets::Sequence>)> {
         if let [one] = files
-            && one.to_str().is_some_and(|s| s.starts_with("sim:"))
+            && one
+                .to_str()
+                .is_some_and(|s| s.starts_with("sim:") || s.starts_with("usb:"))
         {
             return self.open(files).map(|s| (s, None));
         }
