@@ -177,7 +177,9 @@ projection_matrix: {rows: 3, cols: 4, data: [50, 0, 32, 0, 0, 50, 24, 0, 0, 0, 1
         let right = text
             .replace("left", "right")
             .replace("[50, 0, 32, 0, 0, 50", "[50, 0, 32, -5, 0, 50");
-        let dir = std::env::temp_dir().join(format!("sdevo-frames-{}", std::process::id()));
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("sdevo-frames-{}-{n}", std::process::id()));
         std::fs::create_dir_all(&dir).unwrap();
         let (l, r) = (dir.join("left.yaml"), dir.join("right.yaml"));
         std::fs::write(&l, text).unwrap();

@@ -166,3 +166,126 @@ pub fn run_loop<F: FrontEnd>(
     sum.wall_s = started.elapsed().as_secs_f64();
     Ok(sum)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::runtime::frames::FrameOptions;
+    use events::{Event, Polarity, TickWindow};
+    use pipeline::track::{GeometricFrontEnd, GeometricScene, Plane, TrackerConfig};
+
+    /// A 64×48 pinhole pair, 0.1 m baseline (ROS camera_info files).
+    fn rig() -> StereoRig {
+        let left = "image_width: 64\nimage_height: 48\ncamera_name: left\n\
+            camera_matrix: {rows: 3, cols: 3, data: [50, 0, 32, 0, 50, 24, 0, 0, 1]}\n\
+            distortion_model: plumb_bob\n\
+            distortion_coefficients: {rows: 1, cols: 5, data: [0, 0, 0, 0, 0]}\n\
+            rectification_matrix: {rows: 3, cols: 3, data: [1, 0, 0, 0, 1, 0, 0, 0, 1]}\n\
+            projection_matrix: {rows: 3, cols: 4, data: [50, 0, 32, 0, 0, 50, 24, 0, 0, 0, 1, 0]}\n";
+        let right = left
+            .replace("left", "right")
+            .replace("[50, 0, 32, 0, 0, 50", "[50, 0, 32, -5, 0, 50");
+        static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
+        let n = N.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+        let dir = std::env::temp_dir().join(format!("sdevo-loop-{}-{n}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let (l, r) = (dir.join("left.yaml"), dir.join("right.yaml"));
+        std::fs::write(&l, left).unwrap();
+        std::fs::write(&r, right).unwrap();
+        let rig = calib::load_pair(&l, &r).unwrap();
+        let _ = std::fs::remove_dir_all(&dir);
+        rig
+    }
+
+    fn tracker(rig: &StereoRig) -> Tracker<GeometricFrontEnd> {
+        let g = geometry(rig);
+        let scene = GeometricScene {
+            intrinsics: g.left,
+            baseline_m: g.baseline_m,
+            planes: vec![Plane {
+                normal: [0.0, 0.0, 1.0],
+                offset: 3.0,
+            }],
+            trajectory: vec![(0, Se3::IDENTITY), (10_000_000, Se3::IDENTITY)],
+            noise_px: 0.0,
+            confidence: 0.9,
+            seed: 1,
+        };
+        let cfg = TrackerConfig {
+            patches_per_frame: 16,
+            ..TrackerConfig::default()
+        };
+        Tracker::new(cfg, g, GeometricFrontEnd::new(scene)).unwrap()
+    }
+
+    /// `n` windows of 100 ms with a few events per camera.
+    fn windows(n: u64) -> impl FnMut(&mut StereoWindow) -> Result<bool> {
+        let mut i = 0u64;
+        move |w: &mut StereoWindow| {
+            if i == n {
+                return Ok(false);
+            }
+            w.clear();
+            w.index = i;
+            let t0 = i as i64 * 100_000;
+            w.window = TickWindow {
+                start: SensorTime(t0),
+                end: SensorTime(t0 + 100_000),
+            };
+            for k in 0..200i64 {
+                let e = Event::new(t0 + k * 200, (k % 60) as u16, (k % 40) as u16, Polarity::On);
+                w.events[0].push(e);
+                w.events[1].push(e);
+            }
+            i += 1;
+            Ok(true)
+        }
+    }
+
+    #[test]
+    fn replay_steps_every_window() {
+        let rig = rig();
+        let mut b = FrameBuilder::new(&rig, FrameOptions::default()).unwrap();
+        let mut t = tracker(&rig);
+        let mut seen = 0;
+        let s = run_loop(windows(6), &mut b, &mut t, false, 1, |_, _| {
+            seen += 1;
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!((s.windows, s.stepped, s.overrun_dropped), (6, 6, 0));
+        assert_eq!(seen, 6);
+        assert_eq!(s.stages.to_json()["step"]["count"], 6);
+    }
+
+    #[test]
+    fn live_drops_the_windows_an_overrunning_step_missed() {
+        let rig = rig();
+        let mut b = FrameBuilder::new(&rig, FrameOptions::default()).unwrap();
+        let mut t = tracker(&rig);
+        // A 1 µs window: every step overruns by far more than the rest of the stream.
+        let s = run_loop(windows(6), &mut b, &mut t, true, 1, |_, _| Ok(())).unwrap();
+        assert_eq!((s.windows, s.stepped, s.overrun_dropped), (6, 1, 5));
+        // With a window far longer than a step nothing is dropped.
+        let mut t = tracker(&rig);
+        let s = run_loop(windows(6), &mut b, &mut t, true, 3_600_000_000, |_, _| {
+            Ok(())
+        })
+        .unwrap();
+        assert_eq!((s.stepped, s.overrun_dropped), (6, 0));
+    }
+
+    #[test]
+    fn an_observer_error_stops_the_loop() {
+        let rig = rig();
+        let mut b = FrameBuilder::new(&rig, FrameOptions::default()).unwrap();
+        let mut t = tracker(&rig);
+        let r = run_loop(windows(6), &mut b, &mut t, false, 100_000, |ev, _| {
+            if ev.frame.index == 2 {
+                anyhow::bail!("disk full")
+            }
+            Ok(())
+        });
+        assert!(format!("{:#}", r.unwrap_err()).contains("disk full"));
+    }
+}
