@@ -636,6 +636,7 @@ fn report(
         "windows": s.windows, "stepped": s.stepped, "overrun_dropped": s.overrun_dropped,
         "empty_windows": s.empty, "incomplete_windows": s.incomplete, "errors": s.errors,
         "first_errors": s.first_errors, "lost": s.lost, "nonfinite_outputs": s.nonfinite,
+        "initialised_frames": s.initialised, "probe_rejected": s.probe_rejected,
         "poses": trajectory.len(), "online_poses": online_poses, "path_length_m": path_m,
         "wall_s": s.wall_s,
         "frames_per_s": if s.wall_s > 0.0 { s.stepped as f64 / s.wall_s } else { 0.0 },
@@ -665,6 +666,12 @@ fn report(
             s.lost
         );
         eprint!("{}", s.stages.table());
+        if s.stepped > 0 && s.initialised == 0 {
+            eprintln!(
+                "warning: the tracker never initialised ({} of {} frames rejected by the motion probe): too little motion, or a network whose flow does not see it",
+                s.probe_rejected, s.stepped
+            );
+        }
         if let Some(p) = &args.output {
             eprintln!("trajectory written to {}", p.display());
         }

@@ -14,7 +14,9 @@ use std::time::Instant;
 use anyhow::Result;
 use calib::StereoRig;
 use events::{CameraId, Pose, SensorTime, StampedPose, StereoWindow};
-use pipeline::track::{FrontEnd, Intrinsics, Se3, StepReport, StereoGeometry, Tracker};
+use pipeline::track::{
+    FrameOutcome, FrontEnd, Intrinsics, Se3, StepReport, StereoGeometry, Tracker,
+};
 
 use super::frames::{FrameBuilder, FrameInfo};
 use super::stats::StageStats;
@@ -73,6 +75,10 @@ pub struct LoopSummary {
     pub lost: u64,
     /// Network outputs that were not finite (zeroed by the tracker).
     pub nonfinite: u64,
+    /// Steps after which the tracker was initialised.
+    pub initialised: u64,
+    /// Frames rejected by the initialisation's motion probe.
+    pub probe_rejected: u64,
     /// Per-stage latencies.
     pub stages: StageStats,
     /// Processing wall time of the loop, seconds.
@@ -137,6 +143,8 @@ pub fn run_loop<F: FrontEnd>(
                     .add("other", tm.total_us.saturating_sub(parts) as f64);
                 sum.stages.add("step", step_us);
                 sum.lost += rep.lost as u64;
+                sum.initialised += rep.initialised as u64;
+                sum.probe_rejected += (rep.outcome == FrameOutcome::ProbeRejected) as u64;
                 sum.nonfinite += rep.nonfinite_outputs as u64;
                 Ok(rep)
             }
@@ -256,6 +264,7 @@ mod tests {
         assert_eq!((s.windows, s.stepped, s.overrun_dropped), (6, 6, 0));
         assert_eq!(seen, 6);
         assert_eq!(s.stages.to_json()["step"]["count"], 6);
+        assert!(s.initialised + s.probe_rejected > 0, "{s:?}");
     }
 
     #[test]
