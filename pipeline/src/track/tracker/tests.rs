@@ -350,35 +350,6 @@ fn nan_from_the_network_loses_the_track_and_reinitialises() {
 }
 
 #[test]
-#[ignore]
-fn debug_print() {
-    let r = run(config(), geometry(0.2), scene(0.8, 6.0, 0.0), 60);
-    let w0 = r.truth[0].inverse();
-    for (k, (est, gt)) in r.trajectory.iter().zip(&r.truth).enumerate() {
-        let g = (w0 * *gt).translation;
-        let e = est.world_from_cam.translation;
-        let rep = &r.reports[k];
-        println!(
-            "{k} {:?} kf={} e=({:.3},{:.3},{:.3}) g=({:.3},{:.3},{:.3}) ba={:?}",
-            rep.outcome,
-            rep.keyframes,
-            e[0],
-            e[1],
-            e[2],
-            g[0],
-            g[1],
-            g[2],
-            rep.ba.map(|b| (
-                b.initial_cost,
-                b.last_cost,
-                b.valid_temporal_edges,
-                b.valid_stereo_edges
-            ))
-        );
-    }
-}
-
-#[test]
 fn runs_end_to_end_on_the_cpu_network_with_random_weights() {
     use crate::net::{DevoNet, NetDims, StateDict, Threads};
     use crate::track::frontend::DevoFrontEnd;
