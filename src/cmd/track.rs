@@ -66,9 +66,16 @@ pub struct TrackArgs {
     /// (any adapter, software Vulkan included).
     #[arg(long, default_value = "auto")]
     pub backend: String,
-    /// At the end, evaluate against ground truth: a TUM file, or (no value) the ground truth the
-    /// source carries (simulator, dataset folders). Prints ATE (SE(3)) and the TUM-script RPE.
-    #[arg(long, value_name = "GT.tum", num_args = 0..=1, default_missing_value = "")]
+    /// At the end, evaluate against ground truth: `--eval=GT.tum`, or `--eval` alone for the
+    /// ground truth the source carries (simulator, dataset folders). Prints ATE (SE(3)) and the
+    /// TUM-script RPE.
+    #[arg(
+        long,
+        value_name = "GT.tum",
+        num_args = 0..=1,
+        require_equals = true,
+        default_missing_value = ""
+    )]
     pub eval: Option<String>,
     /// With --eval: draw estimate and ground truth (top view, axes against time) to this PNG.
     #[arg(long, value_name = "OUT.png")]
