@@ -1,26 +1,14 @@
 //! The per-event path allocates nothing once the output `Vec` has capacity (style.md §3).
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::Path;
-use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 
 use events::{CameraId, Event, Polarity};
 
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-struct Counting;
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: forwards the caller's layout to the system allocator.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: `p` came from `System.alloc` with layout `l`.
-        unsafe { System.dealloc(p, l) }
-    }
-}
+#[path = "../../tests/common/counting_alloc.rs"]
+mod counting_alloc;
+
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 
 #[test]
 fn rectify_events_into_does_not_allocate() {
@@ -39,14 +27,14 @@ fn rectify_events_into_does_not_allocate() {
         "events outside 640x480 and the border are dropped"
     );
     assert_eq!(out.len() + dropped, events.len());
-    let before = ALLOCS.load(Relaxed);
+    let before = counting_alloc::allocations();
     for _ in 0..10 {
         out.clear();
         map.rectify_events_into(&events, &mut out);
         let _ = map.rectify(100, 100);
     }
     assert_eq!(
-        ALLOCS.load(Relaxed),
+        counting_alloc::allocations(),
         before,
         "the steady-state path allocated"
     );

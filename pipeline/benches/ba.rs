@@ -7,9 +7,7 @@
 //! Before timing, the binary checks that a steady-state call does not allocate (a counting global
 //! allocator; this bench is its own binary) and panics if it does.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
-use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -18,29 +16,11 @@ use faer::linalg::cholesky::llt::factor::{cholesky_in_place, cholesky_in_place_s
 use pipeline::track::synthetic::{SyntheticConfig, SyntheticProblem};
 use pipeline::track::{BaConfig, BaOutcome, BundleAdjuster};
 
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-struct Counting;
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+#[path = "../../tests/common/counting_alloc.rs"]
+mod counting_alloc;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 
 fn ba(c: &mut Criterion) {
     let p = SyntheticProblem::generate(&SyntheticConfig {
@@ -56,7 +36,7 @@ fn ba(c: &mut Criterion) {
     for _ in 0..2 {
         solver.solve(&problem, &mut poses, &mut patches).unwrap();
     }
-    let before = ALLOCS.load(Relaxed);
+    let before = counting_alloc::allocations();
     for _ in 0..5 {
         poses.copy_from_slice(&poses0);
         patches.copy_from_slice(&patches0);
@@ -64,7 +44,7 @@ fn ba(c: &mut Criterion) {
         assert_eq!(report.outcome, BaOutcome::Solved);
     }
     assert_eq!(
-        ALLOCS.load(Relaxed),
+        counting_alloc::allocations(),
         before,
         "a steady-state BA call allocated"
     );

@@ -11,9 +11,7 @@
 //! Before timing, the binary checks that a steady-state step does not allocate (a counting
 //! global allocator; this bench is its own binary) and panics if it does.
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::hint::black_box;
-use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
@@ -23,29 +21,11 @@ use pipeline::track::{
     StampedPose, StereoGeometry, Tracker, TrackerConfig,
 };
 
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-struct Counting;
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+#[path = "../../tests/common/counting_alloc.rs"]
+mod counting_alloc;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 
 /// O(1)-per-edge answers: a constant 2.5 px correction (passes the motion probe), confidence
 /// 0.5, and block-matching scores peaking at a 2 px disparity.
@@ -182,12 +162,12 @@ fn track(c: &mut Criterion) {
         r.timings.ba_us,
         r.timings.total_us
     );
-    let before = ALLOCS.load(Relaxed);
+    let before = counting_alloc::allocations();
     for _ in 0..5 {
         step(&mut tr, &mut sink);
     }
     assert_eq!(
-        ALLOCS.load(Relaxed),
+        counting_alloc::allocations(),
         before,
         "a steady-state tracker step allocated"
     );

@@ -2,9 +2,6 @@
 //! sizes, encoders, scorer, patch selection, patchify, correlation and the update operator run
 //! without touching the heap. One test binary of its own: the counting allocator is global.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
-
 use pipeline::net::{
     CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, NetDims,
     PatchSelector, SplitMix64, StateDict, Threads, UpdateOut, UpdateScratch, correlation,
@@ -12,29 +9,11 @@ use pipeline::net::{
 };
 use pipeline::voxel::{RectifiedEvent, VoxelGrid};
 
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-struct Counting;
-
-// SAFETY: forwards to the system allocator unchanged; only counts calls.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: same contract as the caller's.
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: same contract as the caller's.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+#[path = "../../tests/common/counting_alloc.rs"]
+mod counting_alloc;
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 
 #[test]
 fn steady_state_network_calls_do_not_allocate() {
@@ -134,12 +113,12 @@ fn steady_state_network_calls_do_not_allocate() {
         };
         step(1);
         step(2);
-        let before = ALLOCS.load(Relaxed);
+        let before = counting_alloc::allocations();
         for s in 3..6 {
             step(s);
         }
         assert_eq!(
-            ALLOCS.load(Relaxed) - before,
+            counting_alloc::allocations() - before,
             0,
             "{threads:?}: a steady-state call allocated"
         );

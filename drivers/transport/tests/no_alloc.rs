@@ -1,29 +1,17 @@
 //! Steady state through ring + synchroniser allocates nothing (the global allocator is per test
 //! binary, so this file holds only this test).
 
-use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::Arc;
-use std::sync::atomic::{AtomicUsize, Ordering::Relaxed};
 
 use crossbeam_utils::sync::Parker;
 use events::{CameraId, Event, Polarity, SensorTime, StereoWindow, StreamHealth};
 use transport::{Msg, OverflowPolicy, StereoSync, SyncConfig, ring};
 
-static ALLOCS: AtomicUsize = AtomicUsize::new(0);
-struct Counting;
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        ALLOCS.fetch_add(1, Relaxed);
-        // SAFETY: forwards the caller's layout unchanged to the system allocator.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: `p` came from `System.alloc` with layout `l`.
-        unsafe { System.dealloc(p, l) }
-    }
-}
+#[path = "../../../tests/common/counting_alloc.rs"]
+mod counting_alloc;
+
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: counting_alloc::Counting = counting_alloc::Counting;
 
 #[test]
 fn steady_state_ring_and_sync_do_not_allocate() {
@@ -71,12 +59,12 @@ fn steady_state_ring_and_sync_do_not_allocate() {
     for _ in 0..200 {
         step(&mut rings, &mut sync, &mut win); // warm-up: pools and queues reach their size
     }
-    let before = ALLOCS.load(Relaxed);
+    let before = counting_alloc::allocations();
     for _ in 0..500 {
         step(&mut rings, &mut sync, &mut win);
     }
     assert_eq!(
-        ALLOCS.load(Relaxed),
+        counting_alloc::allocations(),
         before,
         "a steady-state batch allocated"
     );
