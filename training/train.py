@@ -291,6 +291,104 @@ class CorrLevel(torch.autograd.Function):
         return gg, gU, None, None, None, None
 
 
+def corr_setup_window(fm):
+    """As `corr_setup`, unfolded by 10 along x (the 10×10 window of `CorrWindow`)."""
+    n, C, h, w = fm.shape
+    Fp = F.pad(fm, (PAD_W, PAD_W, PAD_W, PAD_W)).permute(0, 2, 3, 1)
+    Wu = w + 2 * PAD_W - 9
+    U = torch.stack([Fp[:, :, dx:dx + Wu, :] for dx in range(10)], 3)  # [n, H', Wu, 10, C]
+    return U.reshape(-1, 10 * C), (n, C, h, w, h + 2 * PAD_W, Wu)
+
+
+# The window's padding: wide enough that a window holding any valid patch pixel (in the exact
+# op's sense, with PAD) never needs clamping.
+PAD_W = PAD + 2
+
+
+# Tap (dy, dx) of patch pixel (pr, pc) whose 8×8 block starts at window (row, col) = (1, 1), as a
+# position in the [10·10 window, 3·3 patch pixel] product; a pixel whose floor is (δy, δx) from
+# the centre's adds (δy·10 + δx)·9.
+_WIN = torch.tensor([[[[((dy + 1) * 10 + (dx + 1)) * 9 + pr * 3 + pc for dx in range(8)]
+                       for dy in range(8)] for pc in range(3)] for pr in range(3)])  # [3,3,8,8]
+
+
+def _window_index(coords, jj, dims):
+    n, C, h, w, Hp, Wu = dims
+    fl = torch.floor(coords)  # [E, 2, 3, 3]
+    x0, y0 = fl[:, 0, 1, 1], fl[:, 1, 1, 1]
+    # Each pixel's block start relative to the centre's; within ±1 for any patch whose
+    # reprojection is close to a translation (always at the ¼ level), clamped otherwise.
+    dxp = (fl[:, 0] - x0[:, None, None]).clamp(-1, 1)
+    dyp = (fl[:, 1] - y0[:, None, None]).clamp(-1, 1)
+    fx = (coords[:, 0] - (x0[:, None, None] + dxp)).clamp(0, 1)
+    fy = (coords[:, 1] - (y0[:, None, None] + dyp)).clamp(0, 1)
+    ox = x0.long() - 4 + PAD_W
+    oy = y0.long() - 4 + PAD_W
+    # Per patch pixel exactly as `_corr_index` decides it (in PAD's frame).
+    oxp = ox[:, None, None] + 1 + dxp.long() - (PAD_W - PAD)
+    oyp = oy[:, None, None] + 1 + dyp.long() - (PAD_W - PAD)
+    ok = (oxp >= 0) & (oxp <= w + PAD) & (oyp >= 0) & (oyp <= h + PAD)
+    oxc, oyc = ox.clamp(0, Wu - 1), oy.clamp(0, Hp - 10)
+    base = (jj * Hp + oyc) * Wu + oxc
+    rows = base[:, None] + torch.arange(10) * Wu  # [E, 10] (window row)
+    idx = _WIN[None] + ((dyp.long() * 10 + dxp.long()) * 9)[..., None, None]  # [E,3,3,8,8]
+    return rows, ok, fx, fy, idx.reshape(len(jj), -1)
+
+
+class CorrWindow(torch.autograd.Function):
+    """The training correlation, equal to `CorrLevel` but faster: one 10×10 window of the target
+    map per edge (around the patch centre's reprojection) instead of nine 8×8 blocks, 5.8× fewer
+    gathered features; each patch pixel then picks its own 8×8 block and bilinear weights from
+    the window. Exact whenever every pixel's block starts within ±1 px of the centre's (any
+    near-translation warp; always at the ¼ level); a stronger warp is clamped to that."""
+
+    @staticmethod
+    def forward(ctx, gmap, U, kk, jj, coords, dims):
+        C = dims[1]
+        E = len(kk)
+        out = gmap.new_zeros(E, 3, 3, 7, 7)
+        for s in range(0, E, CHUNK):
+            e = slice(s, min(E, s + CHUNK))
+            rows, ok, fx, fy, idx = _window_index(coords[e], jj[e], dims)
+            taps = U[rows.reshape(-1)].reshape(-1, 100, C)  # [e, window, C]
+            g = gmap[kk[e]].reshape(-1, C, 9)
+            D = torch.bmm(taps, g).reshape(-1, 900)
+            d = torch.gather(D, 1, idx).reshape(-1, 3, 3, 8, 8) * ok[..., None, None]
+            out[e] = _blend(d, fx, fy)
+        ctx.save_for_backward(gmap, U, kk, jj, coords)
+        ctx.dims = dims
+        return out
+
+    @staticmethod
+    def backward(ctx, go):
+        gmap, U, kk, jj, coords = ctx.saved_tensors
+        dims = ctx.dims
+        C = dims[1]
+        gU = torch.zeros_like(U)
+        gg = torch.zeros_like(gmap)
+        E = len(kk)
+        for s in range(0, E, CHUNK):
+            e = slice(s, min(E, s + CHUNK))
+            rows, ok, fx, fy, idx = _window_index(coords[e], jj[e], dims)
+            gd = (_blend_t(go[e], fx, fy) * ok[..., None, None]).reshape(-1, 576)
+            gD = gd.new_zeros(gd.shape[0], 900).scatter_add_(1, idx, gd).reshape(-1, 100, 9)
+            ridx = rows.reshape(-1)
+            taps = U[ridx].reshape(-1, 100, C)
+            g = gmap[kk[e]].reshape(-1, C, 9)
+            gg.index_add_(0, kk[e], torch.bmm(taps.transpose(1, 2), gD).reshape(-1, C, 3, 3))
+            gU.index_add_(0, ridx, torch.bmm(gD, g.transpose(1, 2)).reshape(-1, 10 * C))
+        return gg, gU, None, None, None, None
+
+
+def correlation_window(gmap, pyr, kk, jj, coords):
+    """`correlation` with `CorrWindow`; `pyr` from `corr_setup_window`."""
+    outs = []
+    for (U, dims), s in zip(pyr, (1.0, 4.0)):
+        c = CorrWindow.apply(gmap, U, kk, jj, (coords / s).detach(), dims)
+        outs.append(c.permute(0, 4, 3, 1, 2))
+    return torch.stack(outs, -1).reshape(len(kk), -1)
+
+
 def correlation(gmap, pyr, kk, jj, coords):
     """[E, 882] in the §6.3 layout [ox][oy][pr][pc][lvl]; `pyr` = [corr_setup(level 1),
     corr_setup(level 2)]."""
@@ -400,7 +498,8 @@ def forward_losses(model, sample, cfg, structure_only):
     d_gt = disps[fidx[:, None, None], py[:, :, None], px[:, None, :]]
     patches_gt = torch.stack([grid_x, grid_y, d_gt], 1)
     patches = torch.stack([grid_x, grid_y, torch.rand(len(cx))[:, None, None].expand(-1, 3, 3)], 1)
-    pyr = [corr_setup(fmap), corr_setup(F.avg_pool2d(fmap, 4, 4))]
+    setup, corr_fn = (corr_setup, correlation) if cfg.exact_corr else (corr_setup_window, correlation_window)
+    pyr = [setup(fmap), setup(F.avg_pool2d(fmap, 4, 4))]
 
     # Poses: estimate starts at identity (GT in the structure-only phase).
     R = torch.eye(3).repeat(N, 1, 1)
@@ -429,7 +528,7 @@ def forward_losses(model, sample, cfg, structure_only):
             patches[n * M:(n + 1) * M, 2] = med
             n += 1
         coords, _ = reproject(R, t, patches, K4, ii, jj, kk)
-        corr = correlation(gmap, pyr, kk, jj, coords)
+        corr = corr_fn(gmap, pyr, kk, jj, coords)
         net, delta, weight = update_op(model.update, net, inp_all[kk], corr, ii, jj, kk)
         target = coords[:, :, 1, 1] + delta
         t0 = n if structure_only else 1
@@ -525,6 +624,7 @@ class Sampler:
         self.cfg = cfg
         self.rng = random.Random(seed)
         self.calls = 0
+        self.flow_cache = {}
 
     def refresh(self):
         """Picks up clips written since the start (a cache still being generated)."""
@@ -543,14 +643,59 @@ class Sampler:
             strides = [s for s in cfg.strides if (cfg.frames - 1) * s < c.frames]
             if not strides:
                 continue
-            s = self.rng.choice(strides)
-            f0 = self.rng.randrange(0, c.frames - (cfg.frames - 1) * s)
+            if cfg.flow_range:
+                # DEVO picks frames by flow magnitude; we pick the stride: among the candidate
+                # strides, those whose median GT flow between consecutive frames (¼-res px)
+                # falls inside --flow-range, one of them at random.
+                f0 = self.rng.randrange(0, c.frames - (cfg.frames - 1) * min(strides))
+                ok = [s for s in strides if f0 + (cfg.frames - 1) * s < c.frames
+                      and cfg.flow_range[0] <= self.median_flow(c, f0, s) <= cfg.flow_range[1]]
+                if not ok:
+                    continue
+                s = self.rng.choice(ok)
+            else:
+                s = self.rng.choice(strides)
+                f0 = self.rng.randrange(0, c.frames - (cfg.frames - 1) * s)
             idx = list(range(f0, f0 + cfg.frames * s, s))
             ev = np.array(c.header["cameras"]["left"]["events"])[idx]
             if ev.min() < cfg.min_events_per_pixel * c.width * c.height:
                 continue
             return self._make(c, idx)
         raise RuntimeError("no clip has enough events; lower --min-events-per-pixel")
+
+    def median_flow(self, c, f0, s):
+        """Median over the clip's consecutive frame pairs (f0 + k·s, f0 + (k+1)·s) of the median
+        ground-truth flow (¼-res px) of up to 256 pixels with depth; cached per (clip, f0, s)."""
+        key = (c.path, f0, s)
+        hit = self.flow_cache.get(key)
+        if hit is not None:
+            return hit
+        fx, fy, cx, cy = c.intrinsics
+        R, t = simcache.cam_from_world(c.poses)
+        dep = c.depth()
+        per_pair = []
+        for k in range(self.cfg.frames - 1):
+            a, b = f0 + k * s, f0 + (k + 1) * s
+            d = np.asarray(dep[a], dtype=np.float64)
+            vs, us = np.nonzero(d > 0)
+            if len(us) == 0:
+                continue
+            pick = np.linspace(0, len(us) - 1, min(256, len(us))).astype(int)
+            u, v, z = 4.0 * us[pick], 4.0 * vs[pick], d[vs[pick], us[pick]]
+            X = np.stack([(u - cx) / fx * z, (v - cy) / fy * z, z], -1)
+            Rba = R[b] @ R[a].T
+            tba = t[b] - Rba @ t[a]
+            Y = X @ Rba.T + tba
+            front = Y[:, 2] > 0.05
+            if not front.any():
+                per_pair.append(1e9)
+                continue
+            ub = fx * Y[front, 0] / Y[front, 2] + cx
+            vb = fy * Y[front, 1] / Y[front, 2] + cy
+            per_pair.append(float(np.median(np.hypot(ub - u[front], vb - v[front]))) / 4.0)
+        m = float(np.median(per_pair)) if per_pair else 0.0
+        self.flow_cache[key] = m
+        return m
 
     def _make(self, c, idx):
         cfg = self.cfg
@@ -654,6 +799,37 @@ def check():
                                                           corr_setup(b)[1]),
                              (g2[:, :8], f2[:, :8]), eps=1e-6, atol=1e-5)
     assert torch.isfinite(g1.grad).all() and torch.isfinite(f1.grad).all()
+    # CorrWindow equals the exact op when each patch reprojects as a translation (values and
+    # gradients), and stays close for a mildly warped patch.
+    cen = torch.rand(E, 2) * torch.tensor([26.0, 20.0]) - 5
+    o = torch.arange(-1, 2).float()
+    ct = torch.stack([cen[:, 0, None, None] + o[None, None, :] + 0 * o[None, :, None],
+                      cen[:, 1, None, None] + o[None, :, None] + 0 * o[None, None, :]], 1)
+    pw = [corr_setup_window(fm), corr_setup_window(F.avg_pool2d(fm, 4, 4))]
+    ref_t = ref_corr(gmap, list(fm), kk.tolist(), jj.tolist(), ct)
+    got_t = correlation_window(gmap, pw, kk, jj, ct)
+    assert torch.allclose(ref_t, got_t, atol=1e-4), float((ref_t - got_t).abs().max())
+    ga, fa = gmap.clone().requires_grad_(), fm.clone().requires_grad_()
+    (correlation(ga, [corr_setup(fa), corr_setup(F.avg_pool2d(fa, 4, 4))], kk, jj, ct) * w).sum().backward()
+    gb, fb = gmap.clone().requires_grad_(), fm.clone().requires_grad_()
+    (correlation_window(gb, [corr_setup_window(fb), corr_setup_window(F.avg_pool2d(fb, 4, 4))], kk, jj, ct)
+     * w).sum().backward()
+    assert torch.allclose(ga.grad, gb.grad, atol=1e-3), float((ga.grad - gb.grad).abs().max())
+    assert torch.allclose(fa.grad, fb.grad, atol=1e-3), float((fa.grad - fb.grad).abs().max())
+    torch.autograd.gradcheck(lambda a, b: CorrWindow.apply(a, *corr_setup_window(b)[:1], kk[:6], jj[:6],
+                                                           c[:6].double(), corr_setup_window(b)[1]),
+                             (g2[:, :8], f2[:, :8]), eps=1e-6, atol=1e-5)
+    # Warped patches (pixels ±0.3 px off the translation): exact on every edge whose pixel
+    # blocks start within ±1 px of the centre's at both levels (the others are clamped).
+    warp = ct + 0.3 * (torch.rand_like(ct) * 2 - 1)
+    dev = (ref_corr(gmap, list(fm), kk.tolist(), jj.tolist(), warp)
+           - correlation_window(gmap, pw, kk, jj, warp)).abs().amax(dim=1)
+    near = torch.ones(E, dtype=torch.bool)
+    for sc in (1.0, 4.0):
+        fl = torch.floor(warp / sc)
+        near &= (fl - fl[:, :, 1:2, 1:2]).abs().amax(dim=(1, 2, 3)) <= 1
+    assert int(near.sum()) >= E // 4 and float(dev[near].max()) < 1e-4, (int(near.sum()), float(dev[near].max()))
+    print("CorrWindow equals the exact correlation (translated and warped patches, values and gradients)")
     net, inp, corr = torch.randn(E, 32), torch.randn(E, 32), torch.randn(E, 882)
     with torch.no_grad():
         a = m.update(net, inp, corr, ii, jj, kk)
@@ -731,12 +907,19 @@ def main():
     ap.add_argument("--run", default="training/runs/lite", help="folder for checkpoint, log, curves")
     ap.add_argument("--size", choices=sorted(SIZES), default="lite")
     ap.add_argument("--steps", type=int, default=20000, help="total optimiser steps of the schedule")
+    ap.add_argument("--reschedule", action="store_true",
+                    help="resuming: replace the checkpoint's learning-rate schedule by one of --steps steps")
     ap.add_argument("--stop-after", type=int, default=0, help="stop this invocation after N steps (0: run to the end)")
     ap.add_argument("--minutes", type=float, default=0, help="stop this invocation after this wall time (0: no limit)")
     ap.add_argument("--frames", type=int, default=15)
     ap.add_argument("--iters", type=int, default=18)
     ap.add_argument("--patches", type=int, default=80, help="patches per frame (DEVO trains with 80)")
     ap.add_argument("--strides", default="2,2,2,1,3", help="frame strides in 50 ms windows, drawn uniformly")
+    ap.add_argument("--flow-range", default="",
+                    help="LO,HI: draw the stride (from --strides) so that the median GT flow between "
+                         "consecutive frames is within [LO, HI] ¼-res px (empty: strides uniformly)")
+    ap.add_argument("--exact-corr", action="store_true",
+                    help="train with the exact per-pixel correlation (CorrLevel) instead of CorrWindow")
     ap.add_argument("--max-width", type=int, default=320)
     ap.add_argument("--max-height", type=int, default=240)
     ap.add_argument("--min-events-per-pixel", type=float, default=0.01)
@@ -757,6 +940,9 @@ def main():
                     help="only compare the run's checkpoint with an untrained model on N fixed samples")
     cfg = ap.parse_args()
     cfg.strides = [int(s) for s in cfg.strides.split(",")]
+    cfg.flow_range = [float(v) for v in cfg.flow_range.split(",")] if cfg.flow_range else None
+    if cfg.flow_range and (len(cfg.flow_range) != 2 or not 0 <= cfg.flow_range[0] < cfg.flow_range[1]):
+        raise SystemExit(f"--flow-range wants LO,HI with 0 <= LO < HI, got {cfg.flow_range}")
     torch.set_num_threads(cfg.threads)
     if cfg.check:
         return check()
@@ -777,8 +963,22 @@ def main():
             raise SystemExit(f"{ckpt_path} holds a {ck['size']} model, not {cfg.size}")
         model.load_state_dict(ck["model_state_dict"])
         opt.load_state_dict(ck["optimizer_state_dict"])
-        sched.load_state_dict(ck["scheduler_state_dict"])
         step, history = ck["steps"], ck["history"]
+        if cfg.reschedule:
+            # A new --steps for a run under way: a fresh OneCycle schedule of that length,
+            # advanced to the current step (the learning rate continues from where the new
+            # schedule is at this step).
+            for g in opt.param_groups:
+                for k in ("initial_lr", "max_lr", "min_lr"):
+                    g.pop(k, None)
+            sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, cfg.steps + 100, pct_start=0.01,
+                                                        cycle_momentum=False, anneal_strategy="linear")
+            sched.last_epoch = step - 1
+            sched.step()
+            print(f"rescheduled to {cfg.steps} steps; lr {opt.param_groups[0]['lr']:.3g} at step {step}",
+                  flush=True)
+        else:
+            sched.load_state_dict(ck["scheduler_state_dict"])
         random.setstate(ck["py_rng"])
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed {ckpt_path} at step {step}", flush=True)
