@@ -530,6 +530,18 @@ def forward_losses(model, sample, cfg, structure_only):
         coords, _ = reproject(R, t, patches, K4, ii, jj, kk)
         corr = corr_fn(gmap, pyr, kk, jj, coords)
         net, delta, weight = update_op(model.update, net, inp_all[kk], corr, ii, jj, kk)
+        if cfg.w_delta > 0:
+            # Direct supervision of the predicted displacement (not in DEVO/DPVO; speeds up a
+            # short run): the patch centre's reprojection plus delta against its GT
+            # reprojection, on edges 1 <= |i-j| <= 2 whose GT lies within the correlation's reach.
+            gt_c, zgt_c = reproject(Ps_R, Ps_t, patches_gt, K4, ii, jj, kk)
+            need = gt_c[:, :, 1, 1] - coords[:, :, 1, 1].detach()
+            dd = (ii - jj).abs()
+            sel_d = (dd >= 1) & (dd <= 2) & (zgt_c[:, 1, 1] > 0.2) & (need.norm(dim=1) < 32)
+            if bool(sel_d.any()):
+                ld = (delta[sel_d] - need[sel_d]).norm(dim=1).mean()
+                total = total + cfg.w_delta * ld
+                logs.setdefault("delta", []).append(float(ld.detach()))
         target = coords[:, :, 1, 1] + delta
         t0 = n if structure_only else 1
         R, t, patches = bundle_adjust(R, t, patches, target, weight, K4, ii, jj, kk, t0, n, (h, w),
@@ -929,6 +941,8 @@ def main():
     ap.add_argument("--w-flow", type=float, default=0.1)
     ap.add_argument("--w-pose", type=float, default=10.0)
     ap.add_argument("--w-score", type=float, default=0.05)
+    ap.add_argument("--w-delta", type=float, default=0.0,
+                    help="weight of a direct loss on the predicted displacement (0: DEVO's losses only)")
     ap.add_argument("--structure-steps", type=int, default=-1,
                     help="structure-only warm-up steps (GT poses); -1: 1000 scaled by steps/240000")
     ap.add_argument("--ckpt-every", type=int, default=50)
@@ -1001,7 +1015,7 @@ def main():
                      "scheduler_state_dict": sched.state_dict(), "history": history, "args": vars(cfg),
                      "py_rng": random.getstate(), "torch_rng": torch.get_rng_state()}, ckpt_path)
         with open(os.path.join(cfg.run, "history.csv"), "w", newline="") as f:
-            keys = ["step", "loss", "flow_first", "flow_last", "pose", "score", "ate_rel", "edges", "lr", "sec"]
+            keys = ["step", "loss", "flow_first", "flow_last", "pose", "score", "ate_rel", "delta", "edges", "lr", "sec"]
             wr = csv.DictWriter(f, keys, extrasaction="ignore")
             wr.writeheader()
             wr.writerows(history)
@@ -1024,11 +1038,12 @@ def main():
         rec = {"step": step, "loss": float(loss), "flow_first": logs["flow"][0], "flow_last": logs["flow_last"],
                "pose": float(np.mean(logs["pose"])) if logs["pose"] else float("nan"), "score": logs["score"],
                "ate_rel": logs.get("ate_rel", float("nan")), "edges": logs["edges"],
-               "lr": sched.get_last_lr()[0], "sec": time.time() - t0, "clip": sample["clip"]}
+               "lr": sched.get_last_lr()[0], "sec": time.time() - t0, "clip": sample["clip"],
+               "delta": float(np.mean(logs["delta"])) if logs.get("delta") else float("nan")}
         history.append(rec)
         print(f"step {step:6d}  loss {rec['loss']:8.3f}  flow {rec['flow_first']:6.2f}->{rec['flow_last']:6.2f} px  "
               f"pose {rec['pose']:7.4f}  score {rec['score']:6.3f}  ate {rec['ate_rel']:6.1f}%  "
-              f"edges {rec['edges']:5d}  {'SO ' if so else ''}{rec['sec']:5.1f} s  {len(sampler.clips)} clips  {sample['clip']}", flush=True)
+              f"delta {rec['delta']:6.2f}  edges {rec['edges']:5d}  {'SO ' if so else ''}{rec['sec']:5.1f} s  {len(sampler.clips)} clips  {sample['clip']}", flush=True)
         if step % cfg.ckpt_every == 0:
             checkpoint()
         if (cfg.stop_after and done_here >= cfg.stop_after) or \
