@@ -21,6 +21,9 @@ struct Cli {
 
 #[derive(Subcommand, Debug)]
 enum Command {
+    /// The whole system in one command, no hardware and no downloads: a simulated stereo
+    /// sequence tracked with the built-in weights, scored against its ground truth.
+    Demo(cmd::demo::DemoArgs),
     /// Describe a recording: topics, cameras, resolution, duration, event counts and rates.
     Info(cmd::info::InfoArgs),
     /// List attached event cameras: vendor, model, serial, firmware, USB speed, sync.
@@ -38,13 +41,31 @@ enum Command {
     Simulate(cmd::simulate::SimulateArgs),
     /// Inspect network weights; run the encoders and scorer on a voxel tensor.
     Net(cmd::net::NetArgs),
+    /// Time the network per module and per stereo frame on the CPU and GPU backends (official
+    /// and lite sizes).
+    Bench(cmd::bench::BenchArgs),
     /// Compare a TUM trajectory with ground truth: ATE and RPE as evo computes them, RPE in cm/s.
     Eval(cmd::eval::EvalArgs),
 }
 
+/// On a headless machine (no `XDG_RUNTIME_DIR`) Mesa's Vulkan device-select layer tries to
+/// reach a Wayland display while the GPU backend probes adapters and prints
+/// "XDG_RUNTIME_DIR is invalid" lines. sdevo picks its adapter itself, so the layer is turned
+/// off there (`NODEVICE_SELECT=1`, Mesa's documented switch) unless the user set it.
+fn quiet_headless_vulkan() {
+    if std::env::var_os("XDG_RUNTIME_DIR").is_none()
+        && std::env::var_os("NODEVICE_SELECT").is_none()
+    {
+        // SAFETY: called first thing in `main`, before any other thread exists.
+        unsafe { std::env::set_var("NODEVICE_SELECT", "1") };
+    }
+}
+
 fn main() -> ExitCode {
+    quiet_headless_vulkan();
     let cli = Cli::parse();
     let result = match &cli.command {
+        Command::Demo(a) => cmd::demo::run(a, cli.quiet),
         Command::Info(a) => cmd::info::run(a, cli.quiet),
         Command::Devices(a) => cmd::devices::run(a, cli.quiet),
         Command::Replay(a) => cmd::replay::run(a, cli.quiet),
@@ -54,6 +75,7 @@ fn main() -> ExitCode {
         Command::Simulate(a) => cmd::simulate::run(a, cli.quiet),
         Command::Net(a) => cmd::net::run(a, cli.quiet),
         Command::Eval(a) => cmd::eval::run(a, cli.quiet),
+        Command::Bench(a) => cmd::bench::run(a, cli.quiet),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -339,3 +339,63 @@ fn the_simulator_runs_through_the_live_path_and_records_ground_truth() {
         );
     }
 }
+
+#[test]
+fn bench_times_every_module_and_reports_json() {
+    let o = sdevo(&[
+        "bench",
+        "--backend",
+        "cpu",
+        "--size",
+        "both",
+        "--height",
+        "64",
+        "--width",
+        "96",
+        "--edges",
+        "40",
+        "--rounds",
+        "1",
+        "--json",
+    ]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let reports = v["reports"].as_array().expect("reports");
+    assert_eq!(reports.len(), 2);
+    assert_eq!(reports[0]["dims"]["dim_fnet"], 128, "official size first");
+    assert_eq!(
+        reports[1]["dims"]["dim_fnet"], 32,
+        "then the built-in lite weights"
+    );
+    for r in reports {
+        let modules = r["modules"].as_array().expect("modules");
+        assert_eq!(modules.len(), 5);
+        for m in modules {
+            let ms = m["cpu_ms"].as_f64().expect("CPU time");
+            assert!(ms > 0.0 && ms.is_finite(), "{m}");
+            assert!(m["gpu_ms"].is_null(), "GPU not asked for: {m}");
+        }
+        let frame = r["frame_ms"]["cpu"].as_f64().expect("frame total");
+        let parts: f64 = [0, 1, 4]
+            .iter()
+            .map(|&i| modules[i]["cpu_ms"].as_f64().expect("ms"))
+            .sum();
+        assert!((frame - parts).abs() < 1e-9, "{frame} vs {parts}");
+    }
+    let o = sdevo(&["bench", "--backend", "tpu"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("tpu"), "{}", text(&o));
+    let o = sdevo(&["bench", "--height", "8"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("--height"), "{}", text(&o));
+}
+
+#[test]
+fn net_info_defaults_to_the_built_in_weights() {
+    let o = sdevo(&["net", "info", "--json"]);
+    assert!(o.status.success(), "{}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    assert_eq!(v["file"], "built-in sdevo-lite weights");
+    assert_eq!(v["dims"]["dim"], 16);
+    assert_eq!(v["tensors"], 102);
+}

@@ -198,10 +198,18 @@ fn bad_inputs_give_clear_errors() {
     ]);
     assert!(!o.status.success());
     assert!(text(&o).contains("stereo"), "{}", text(&o));
-    // No weights.
-    let o = sdevo(&["run", "sim:room:davis240:1", "--duration", "0.2"]);
+    // No weights: the built-in ones.
+    let o = sdevo(&["run", "sim:room:davis240:1", "--duration", "0.3"]);
+    assert!(o.status.success(), "{}", text(&o));
+    assert!(text(&o).contains("built-in sdevo-lite"), "{}", text(&o));
+    // A sim: spec with a fifth part.
+    let o = sdevo(&["run", "sim:room:davis240:1:handheld:extra"]);
     assert!(!o.status.success());
-    assert!(text(&o).contains("--weights"), "{}", text(&o));
+    assert!(text(&o).contains("TRAJECTORY"), "{}", text(&o));
+    // A trajectory that does not exist.
+    let o = sdevo(&["run", "sim:room:davis240:1:teleport", "--duration", "0.2"]);
+    assert!(!o.status.success());
+    assert!(text(&o).contains("teleport"), "{}", text(&o));
     // Weights that are not weights.
     let junk = tmp("junk.pth");
     std::fs::write(&junk, b"definitely not a checkpoint").expect("write");

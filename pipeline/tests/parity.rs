@@ -4,46 +4,24 @@
 //! The metric is the norm-relative error `max|rust − torch| / max|torch|`; the bound is 1e-4.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 
 use events::Polarity;
 use pipeline::net::{
     CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FixedUniforms, FrameFeatures,
     FrameScratch, PatchSelector, SourceFormat, StateDict, Tensor, Threads, UpdateOut,
-    UpdateScratch, WeightsError, correlation, correlation_r0, patchify,
+    UpdateScratch, WeightsError, correlation, correlation_par, correlation_r0, patchify,
 };
 use pipeline::voxel::{RectifiedEvent, VoxelGrid};
 
 const TOL: f64 = 1e-4;
 
-fn data(name: &str) -> Vec<u8> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../tests/data/net")
-        .join(name);
-    std::fs::read(&p).unwrap_or_else(|e| panic!("fixture {}: {e}", p.display()))
-}
-
-fn io(name: &str) -> BTreeMap<String, Tensor> {
-    StateDict::from_bytes(&data(name))
-        .expect("fixture parses")
-        .tensors
-}
+#[path = "../../tests/common/net_fixtures.rs"]
+mod net_fixtures;
+use net_fixtures::{data, io};
 
 /// `max|a − b| / max|b|`, asserting it is within `TOL`; returns it for the report.
 fn check(what: &str, a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len(), "{what}: length");
-    let scale = b
-        .iter()
-        .fold(0.0f64, |m, &v| m.max(v.abs() as f64))
-        .max(1e-30);
-    let err = a
-        .iter()
-        .zip(b)
-        .fold(0.0f64, |m, (&x, &y)| m.max((x as f64 - y as f64).abs()));
-    let rel = err / scale;
-    eprintln!("parity {what}: max abs err {err:.3e}, scale {scale:.3e}, relative {rel:.3e}");
-    assert!(rel <= TOL, "{what}: relative error {rel:.3e} > {TOL:e}");
-    rel
+    net_fixtures::check_rel("parity", what, a, b, TOL)
 }
 
 fn small_net() -> DevoNet {
@@ -256,6 +234,29 @@ fn correlation_matches_reference() {
     let mut r0 = vec![0.0; edges.len() * 9];
     correlation_r0(&g, &[&p0, &p1], &edges, &t["coords"].data, &mut r0);
     check("correlation r=0", &r0, &t["corr_r0"].data);
+}
+
+#[test]
+fn parallel_correlation_is_the_serial_one_bit_for_bit() {
+    let t = io("small_io.safetensors");
+    let (g, [p0, p1], edges) = corr_inputs(&t);
+    // Enough edges for the split to happen (the fixture's repeated with shifted coordinates).
+    let reps = 300 / edges.len() + 1;
+    let big: Vec<CorrEdge> = (0..reps).flat_map(|_| edges.iter().copied()).collect();
+    let coords: Vec<f32> = (0..reps)
+        .flat_map(|r| t["coords"].data.iter().map(move |&c| c + 0.37 * r as f32))
+        .collect();
+    let mut serial = vec![0.0; big.len() * CORR_FEATURES];
+    correlation(&g, &[&p0, &p1], &big, &coords, &mut serial);
+    let mut par = vec![1.0; big.len() * CORR_FEATURES];
+    correlation_par(&g, &[&p0, &p1], &big, &coords, &mut par, Threads::All);
+    assert!(
+        serial
+            .iter()
+            .zip(&par)
+            .all(|(a, b)| a.to_bits() == b.to_bits()),
+        "parallel correlation differs"
+    );
 }
 
 #[test]

@@ -73,7 +73,7 @@ impl AnySource {
 }
 
 impl SourceArgs {
-    /// The source named by `files`: `sim:SCENE[:CAMERA[:SEED]]` for the simulator, else one
+    /// The source named by `files`: `sim:SCENE[:CAMERA[:SEED[:TRAJECTORY]]]` for the simulator, else one
     /// recording (both cameras) or two (left, right).
     pub fn open(&self, files: &[PathBuf]) -> Result<AnySource> {
         if let [one] = files
@@ -93,6 +93,10 @@ impl SourceArgs {
                     .with_context(|| format!("sim:{spec}: seed {s:?} is not a whole number"))?,
                 None => 0,
             };
+            let trajectory = parts.next().map(str::to_string);
+            if let Some(extra) = parts.next() {
+                bail!("sim:{spec}: unexpected {extra:?} (sim:SCENE[:CAMERA[:SEED[:TRAJECTORY]]])");
+            }
             if self.start != 0.0 {
                 bail!("--start does not apply to a simulated source");
             }
@@ -100,6 +104,7 @@ impl SourceArgs {
                 scene,
                 camera,
                 seed,
+                trajectory,
                 duration_s: self.duration.unwrap_or(10.0),
                 ..sim::SimConfig::default()
             };

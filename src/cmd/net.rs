@@ -19,18 +19,19 @@ pub struct NetArgs {
 pub enum NetCommand {
     /// Print the dimensions inferred from a weights file, its parameter count, dtype and format.
     Info {
-        /// Weights: DEVO.pth (PyTorch zip; state dict or training checkpoint) or .safetensors.
+        /// Weights: DEVO.pth (PyTorch zip; state dict or training checkpoint) or .safetensors
+        /// (default: the built-in weights).
         #[arg(long)]
-        weights: PathBuf,
+        weights: Option<PathBuf>,
         /// Print JSON instead of text.
         #[arg(long)]
         json: bool,
     },
     /// Run fnet, inet and the scorer on a normalised voxel tensor and write their outputs.
     Forward {
-        /// Weights file, as for `info`.
+        /// Weights file, as for `info` (default: the built-in weights).
         #[arg(long)]
-        weights: PathBuf,
+        weights: Option<PathBuf>,
         /// safetensors file with key `voxels`, shape [bins, H, W] (already std-normalised).
         #[arg(long)]
         input: PathBuf,
@@ -44,16 +45,24 @@ pub enum NetCommand {
     },
 }
 
-fn load(path: &Path) -> anyhow::Result<DevoNet> {
+fn load(path: Option<&Path>) -> anyhow::Result<DevoNet> {
+    let Some(path) = path else {
+        return DevoNet::from_bytes(pipeline::net::BUILTIN_WEIGHTS).context("the built-in weights");
+    };
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     DevoNet::from_bytes(&bytes).with_context(|| format!("loading weights from {}", path.display()))
+}
+
+fn weights_name(path: Option<&Path>) -> String {
+    path.map(|p| p.display().to_string())
+        .unwrap_or_else(|| pipeline::net::BUILTIN_WEIGHTS_NAME.to_string())
 }
 
 /// Runs `sdevo net …`.
 pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
     match &args.command {
         NetCommand::Info { weights, json } => {
-            let net = load(weights)?;
+            let net = load(weights.as_deref())?;
             let i = net.info();
             let d = i.dims;
             let dtypes: Vec<&str> = i.dtypes.iter().map(|t| t.name()).collect();
@@ -61,7 +70,7 @@ pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
             let mut out = std::io::stdout().lock();
             if *json {
                 let v = serde_json::json!({
-                    "file": weights.display().to_string(),
+                    "file": weights_name(weights.as_deref()),
                     "format": i.format.name(),
                     "dtypes": dtypes,
                     "tensors": i.tensors,
@@ -76,7 +85,7 @@ pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
                 });
                 writeln!(out, "{}", serde_json::to_string_pretty(&v)?)?;
             } else {
-                writeln!(out, "file      {}", weights.display())?;
+                writeln!(out, "file      {}", weights_name(weights.as_deref()))?;
                 writeln!(out, "format    {}", i.format.name())?;
                 writeln!(out, "dtype     {}", dtypes.join(", "))?;
                 writeln!(out, "tensors   {}", i.tensors)?;
@@ -103,7 +112,7 @@ pub fn run(args: &NetArgs, quiet: bool) -> anyhow::Result<()> {
             output,
             single_thread,
         } => {
-            let net = load(weights)?;
+            let net = load(weights.as_deref())?;
             let bytes =
                 std::fs::read(input).with_context(|| format!("reading {}", input.display()))?;
             let sd = StateDict::from_bytes(&bytes)

@@ -16,7 +16,7 @@ use super::common::SourceArgs;
 #[derive(Args, Debug)]
 pub struct RecordArgs {
     /// Source: one recording with both cameras, two (left then right), or
-    /// `sim:SCENE[:CAMERA[:SEED]]`.
+    /// `sim:SCENE[:CAMERA[:SEED[:TRAJECTORY]]]`.
     #[arg(long = "from", required = true, num_args = 1..=2, value_name = "FILE")]
     pub from: Vec<PathBuf>,
     /// Output MCAP file (written as OUT.partial until complete).

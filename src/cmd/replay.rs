@@ -15,7 +15,8 @@ use super::common::{SourceArgs, parse_sync};
 #[derive(Args, Debug)]
 pub struct ReplayArgs {
     /// One recording with both cameras, two (left then right), a dataset sequence folder
-    /// (DSEC, TUM-VIE, MVSEC, VECtor, M3ED, rpg/repacked bags), or `sim:SCENE[:CAMERA[:SEED]]`.
+    /// (DSEC, TUM-VIE, MVSEC, VECtor, M3ED, rpg/repacked bags), or `sim:SCENE[:CAMERA[:SEED[:TRAJECTORY]]]` (trajectory: smooth, handheld,
+    /// driving or drone).
     #[arg(required = true, num_args = 1..=2)]
     pub files: Vec<PathBuf>,
     #[command(flatten)]

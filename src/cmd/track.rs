@@ -77,6 +77,10 @@ pub struct TrackArgs {
         default_missing_value = ""
     )]
     pub eval: Option<String>,
+    /// Write the ground truth the source carries (simulator, dataset folders; TUM, world ←
+    /// left camera) to this file.
+    #[arg(long, value_name = "GT.tum")]
+    pub gt_out: Option<PathBuf>,
     /// With --eval: draw estimate and ground truth (top view, axes against time) to this PNG.
     #[arg(long, value_name = "OUT.png")]
     pub plot: Option<PathBuf>,
@@ -92,6 +96,7 @@ impl TrackArgs {
             || self.preset.is_some()
             || self.config.is_some()
             || self.eval.is_some()
+            || self.gt_out.is_some()
     }
 
     /// The tracker configuration: preset (or the config file's `preset`), then the file's
@@ -162,19 +167,20 @@ impl TrackArgs {
     }
 }
 
-/// Loads the network weights named by `--weights` (checked as a complete DEVO network).
-pub fn load_weights(path: Option<&Path>) -> Result<StateDict> {
+/// Loads the network weights named by `--weights` (checked as a complete DEVO network), or the
+/// built-in lite weights when none is named. Returns them with a name for logs.
+pub fn load_weights(path: Option<&Path>) -> Result<(StateDict, String)> {
     let Some(path) = path else {
-        bail!(
-            "no network weights: pass --weights FILE (the official DEVO.pth, or safetensors exported by training/)"
-        );
+        let sd = StateDict::from_bytes(pipeline::net::BUILTIN_WEIGHTS)
+            .context("the built-in weights")?;
+        return Ok((sd, pipeline::net::BUILTIN_WEIGHTS_NAME.to_string()));
     };
     let bytes = std::fs::read(path).with_context(|| format!("reading {}", path.display()))?;
     let sd = StateDict::from_bytes(&bytes)
         .with_context(|| format!("{}: not usable weights", path.display()))?;
     DevoNet::from_state_dict(&sd)
         .with_context(|| format!("{}: not usable weights", path.display()))?;
-    Ok(sd)
+    Ok((sd, path.display().to_string()))
 }
 
 /// Options of the source side, from the calling command.
@@ -196,6 +202,8 @@ pub struct SourceOptions {
 pub struct Prepared {
     config: TrackerConfig,
     weights: StateDict,
+    /// Where the weights came from (a path, or the built-in weights).
+    weights_name: String,
     /// The preset came from the command line or the config file (a dataset's own preset then
     /// does not replace it).
     explicit_preset: bool,
@@ -210,9 +218,16 @@ pub fn prepare(args: &TrackArgs) -> Result<Prepared> {
     if args.plot.is_some() && args.eval.is_none() {
         bail!("--plot needs --eval (the plot shows the estimate against ground truth)");
     }
+    if args.gt_out.is_some() && args.eval.as_deref().is_some_and(|e| !e.is_empty()) {
+        bail!(
+            "--gt-out writes the ground truth the source carries; it does not go with --eval=FILE"
+        );
+    }
+    let (weights, weights_name) = load_weights(args.weights.as_deref())?;
     Ok(Prepared {
         config,
-        weights: load_weights(args.weights.as_deref())?,
+        weights,
+        weights_name,
         explicit_preset: args.preset.is_some() || args.config.is_some(),
     })
 }
@@ -247,7 +262,10 @@ pub fn run(
     quiet: bool,
 ) -> Result<()> {
     let Prepared {
-        config, weights, ..
+        config,
+        weights,
+        weights_name,
+        ..
     } = prepared;
     let source = any.as_source();
     let info = source.open().context("opening the source")?.clone();
@@ -281,7 +299,10 @@ pub fn run(
     }
     let builder = FrameBuilder::new(&rig, frame_opts)?;
     let geom = geometry(&rig);
-    let net_line = net_summary(&DevoNet::from_state_dict(&weights)?);
+    let net_line = format!(
+        "{} ({weights_name})",
+        net_summary(&DevoNet::from_state_dict(&weights)?)
+    );
     let (w, h) = builder.size();
     let choice = pipeline_gpu::choose(
         args.backend()?,
@@ -344,6 +365,12 @@ fn track_with<F: FrontEnd>(
 ) -> Result<()> {
     let (info, rig, live) = (ctx.info, ctx.rig, ctx.live);
     let source = any.as_source();
+    if let Some(p) = &args.gt_out {
+        if info.ground_truth.is_empty() {
+            bail!("--gt-out: {} carries no ground truth", info.name);
+        }
+        TrajectoryFile::create(p)?.write(&info.ground_truth)?;
+    }
     let traj_file = match &args.output {
         Some(p) => Some(TrajectoryFile::create(p)?),
         None => None,
@@ -555,6 +582,15 @@ fn evaluate_run(
         )
     };
     let est = to_traj(trajectory)?;
+    if trajectory
+        .windows(2)
+        .all(|w| w[0].pose.translation == w[1].pose.translation)
+    {
+        bail!(
+            "--eval: the estimate never moves ({} poses at one position), so there is nothing to align; the tracker did not initialise",
+            trajectory.len()
+        );
+    }
     let r = ate(&gt_traj, &est, &AlignOptions::default())
         .with_context(|| format!("ATE against {gt_name}"))?;
     let tum = tum_rpe(&gt_traj, &est, &TumRpeOptions::default());

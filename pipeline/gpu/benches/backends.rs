@@ -10,9 +10,10 @@ use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use pipeline::net::{
-    CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, NetDims,
-    SplitMix64, StateDict, Threads, Uniforms, UpdateOut, UpdateScratch, correlation,
+    CORR_FEATURES, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, NetDims, StateDict,
+    Threads, UpdateOut, UpdateScratch, correlation,
 };
+use pipeline_gpu::bench::BenchInputs;
 use pipeline_gpu::{GpuConfig, GpuEngine};
 
 const EDGES: usize = 1000;
@@ -27,19 +28,6 @@ fn size() -> (usize, usize) {
             Some((h.parse().ok()?, w.parse().ok()?))
         })
         .unwrap_or((240, 320))
-}
-
-fn voxels(seed: u64, n: usize) -> Vec<f32> {
-    let mut r = SplitMix64(seed);
-    (0..n)
-        .map(|_| {
-            if r.next_uniform() < 0.2 {
-                (r.next_uniform() as f32 - 0.5) * 4.0
-            } else {
-                0.0
-            }
-        })
-        .collect()
 }
 
 fn bench(c: &mut Criterion) {
@@ -64,7 +52,23 @@ fn bench(c: &mut Criterion) {
             None
         }
     };
-    let v = voxels(3, 5 * h * w);
+    let inputs = BenchInputs::random(&net, h, w, EDGES, RING, PATCHES, 3).unwrap();
+    if let Some(e) = gpu.as_mut() {
+        inputs.load_into(e).unwrap();
+    }
+    let BenchInputs {
+        voxels: v,
+        pyramids: pyrs,
+        gmap,
+        edges,
+        coords,
+        ii,
+        jj,
+        kk,
+        inp,
+        corr,
+        ..
+    } = &inputs;
     let [mf, mi, ms] = net.encoder_macs(h, w);
     let mut g = c.benchmark_group(format!("backend_encoders_{h}x{w}"));
     g.sample_size(10)
@@ -75,93 +79,37 @@ fn bench(c: &mut Criterion) {
     let mut out = FrameFeatures::default();
     g.bench_function("cpu", |b| {
         b.iter(|| {
-            net.encode(black_box(&v), h, w, true, &mut s, &mut out)
+            net.encode(black_box(v), h, w, true, &mut s, &mut out)
                 .unwrap()
         })
     });
     let mut scores = Vec::new();
     if let Some(e) = gpu.as_mut() {
         g.bench_function("gpu_resident", |b| {
-            b.iter(|| e.encode_frame(black_box(&v), true, 0, &mut scores).unwrap())
+            b.iter(|| e.encode_frame(black_box(v), true, 0, &mut scores).unwrap())
         });
     }
     g.finish();
 
     // Correlation and update on 1,000 edges over a ring of RING frames.
-    let (fh, fw) = net.feature_size(h, w).unwrap();
-    let cf = NetDims::OFFICIAL.dim_fnet;
     let d = NetDims::OFFICIAL.dim_inet;
-    let mut pyrs: Vec<CorrPyramid> = Vec::new();
-    let mut r = SplitMix64(11);
-    let fmaps: Vec<Vec<f32>> = (0..RING)
-        .map(|_| {
-            (0..cf * fh * fw)
-                .map(|_| r.next_uniform() as f32 - 0.5)
-                .collect()
-        })
-        .collect();
-    for f in &fmaps {
-        let mut p = CorrPyramid::new(cf, fh, fw);
-        p.build(f);
-        pyrs.push(p);
-    }
-    let npatch = RING * PATCHES;
-    let gmap: Vec<f32> = (0..npatch * 9 * cf)
-        .map(|_| r.next_uniform() as f32 - 0.5)
-        .collect();
-    let edges: Vec<CorrEdge> = (0..EDGES)
-        .map(|i| CorrEdge {
-            patch: (i * 7) % npatch,
-            frame: i % RING,
-        })
-        .collect();
-    let coords: Vec<f32> = (0..EDGES * 18)
-        .map(|i| {
-            if (i / 9) % 2 == 0 {
-                r.next_uniform() as f32 * fw as f32
-            } else {
-                r.next_uniform() as f32 * fh as f32
-            }
-        })
-        .collect();
     let refs: Vec<&CorrPyramid> = pyrs.iter().collect();
-    if let Some(e) = gpu.as_mut() {
-        for (i, f) in fmaps.iter().enumerate() {
-            e.load_fmap(i, f).unwrap();
-        }
-        e.load_patches(0, &gmap).unwrap();
-    }
     let mut g = c.benchmark_group("backend_corr_1000_edges");
     g.sample_size(10)
         .measurement_time(Duration::from_secs(5))
         .warm_up_time(Duration::from_secs(1));
     let mut out = vec![0.0; EDGES * CORR_FEATURES];
     g.bench_function("cpu", |b| {
-        b.iter(|| correlation(&gmap, &refs, &edges, &coords, &mut out))
+        b.iter(|| correlation(gmap, &refs, edges, coords, &mut out))
     });
     if let Some(e) = gpu.as_mut() {
         g.bench_function("gpu_readback", |b| {
-            b.iter(|| e.correlation(&edges, &coords, &mut out).unwrap())
+            b.iter(|| e.correlation(edges, coords, &mut out).unwrap())
         });
     }
     g.finish();
 
-    let ii: Vec<i64> = (0..EDGES as i64)
-        .map(|i| (i * 7 % npatch as i64) / PATCHES as i64)
-        .collect();
-    let jj: Vec<i64> = (0..EDGES as i64).map(|i| i % RING as i64).collect();
-    let kk: Vec<i64> = (0..EDGES as i64).map(|i| i * 7 % npatch as i64).collect();
-    let edg = Edges {
-        ii: &ii,
-        jj: &jj,
-        kk: &kk,
-    };
-    let inp: Vec<f32> = (0..EDGES * d)
-        .map(|_| r.next_uniform() as f32 - 0.5)
-        .collect();
-    let corr: Vec<f32> = (0..EDGES * CORR_FEATURES)
-        .map(|_| r.next_uniform() as f32 - 0.5)
-        .collect();
+    let edg = Edges { ii, jj, kk };
     let mut hidden = vec![0.0; EDGES * d];
     let (mut delta, mut weight) = (vec![0.0; 2 * EDGES], vec![0.0; 2 * EDGES]);
     let mut us = UpdateScratch::new(EDGES, d, Threads::All);
@@ -178,8 +126,8 @@ fn bench(c: &mut Criterion) {
             net.update()
                 .forward(
                     &mut hidden,
-                    &inp,
-                    &corr,
+                    inp,
+                    corr,
                     edg,
                     UpdateOut {
                         delta: &mut delta,
@@ -194,7 +142,7 @@ fn bench(c: &mut Criterion) {
         g.bench_function("gpu", |b| {
             b.iter(|| {
                 hidden.fill(0.0);
-                e.update(&mut hidden, &inp, &corr, edg, &mut delta, &mut weight)
+                e.update(&mut hidden, inp, corr, edg, &mut delta, &mut weight)
                     .unwrap()
             })
         });
@@ -203,9 +151,9 @@ fn bench(c: &mut Criterion) {
                 hidden.fill(0.0);
                 e.correlate_and_update(
                     &mut hidden,
-                    &inp,
-                    &edges,
-                    &coords,
+                    inp,
+                    edges,
+                    coords,
                     edg,
                     &mut delta,
                     &mut weight,

@@ -108,30 +108,50 @@ pub(crate) fn grid(n: usize, per: usize) -> (u32, u32, u32) {
     (x as u32, groups.div_ceil(x) as u32, 1)
 }
 
+/// The adapter the GPU backend would use (Vulkan, Metal or DX12; high-performance preference,
+/// software adapters allowed), and its summary.
+fn find_adapter() -> Result<(wgpu::Adapter, AdapterSummary), GpuError> {
+    let instance = wgpu::Instance::new(&wgpu::InstanceDescriptor {
+        backends: wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
+        ..Default::default()
+    });
+    let adapter = block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
+        power_preference: wgpu::PowerPreference::HighPerformance,
+        force_fallback_adapter: false,
+        compatible_surface: None,
+    }))
+    .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
+    let info = adapter.get_info();
+    let summary = AdapterSummary {
+        name: info.name.clone(),
+        backend: format!("{:?}", info.backend),
+        driver: format!("{} {}", info.driver, info.driver_info)
+            .trim()
+            .to_string(),
+        device_type: format!("{:?}", info.device_type),
+        shader_f16: adapter.features().contains(wgpu::Features::SHADER_F16),
+    };
+    Ok((adapter, summary))
+}
+
+/// Describes the adapter the GPU backend would use, without opening a device or compiling
+/// kernels (cheap: for `--backend auto` decisions and reports).
+pub fn probe_adapter() -> Result<AdapterSummary, GpuError> {
+    find_adapter().map(|(_, s)| s)
+}
+
+impl AdapterSummary {
+    /// A software rasteriser (lavapipe, WARP), slower than the CPU backend.
+    pub fn is_software(&self) -> bool {
+        self.device_type == "Cpu"
+    }
+}
+
 impl Gpu {
     /// Finds an adapter (Vulkan, Metal or DX12; high-performance preference, software adapters
     /// allowed), opens a device with the adapter's own limits and compiles every kernel.
     pub(crate) fn new() -> Result<Gpu, GpuError> {
-        let instance = wgpu::Instance::new(&wgpu::InstanceDescriptor {
-            backends: wgpu::Backends::VULKAN | wgpu::Backends::METAL | wgpu::Backends::DX12,
-            ..Default::default()
-        });
-        let adapter = block_on(instance.request_adapter(&wgpu::RequestAdapterOptions {
-            power_preference: wgpu::PowerPreference::HighPerformance,
-            force_fallback_adapter: false,
-            compatible_surface: None,
-        }))
-        .map_err(|e| GpuError::NoAdapter(e.to_string()))?;
-        let info = adapter.get_info();
-        let summary = AdapterSummary {
-            name: info.name.clone(),
-            backend: format!("{:?}", info.backend),
-            driver: format!("{} {}", info.driver, info.driver_info)
-                .trim()
-                .to_string(),
-            device_type: format!("{:?}", info.device_type),
-            shader_f16: adapter.features().contains(wgpu::Features::SHADER_F16),
-        };
+        let (adapter, summary) = find_adapter()?;
         let limits = adapter.limits();
         let (device, queue) = block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("sdevo"),

@@ -13,13 +13,14 @@
 //! The kernels are fp32 (convolutions and Linear layers as tiled GEMMs in workgroup memory);
 //! [`AdapterSummary::shader_f16`] reports whether an fp16 path could run.
 
+pub mod bench;
 mod ctx;
 mod engine;
 mod frontend;
 mod shaders;
 mod weights;
 
-pub use ctx::AdapterSummary;
+pub use ctx::{AdapterSummary, probe_adapter};
 pub use engine::{GpuConfig, GpuEngine};
 pub use frontend::GpuFrontEnd;
 
@@ -123,19 +124,13 @@ pub fn choose(backend: Backend, sd: &StateDict, cfg: GpuConfig) -> Result<Choice
         Backend::Gpu => open(),
         Backend::Auto => Ok(match open() {
             // A software rasteriser (lavapipe, WARP) is slower than the CPU backend.
-            Ok(c)
-                if c.gpu
-                    .as_ref()
-                    .is_some_and(|g| g.adapter().device_type == "Cpu") =>
-            {
-                Choice {
-                    gpu: None,
-                    note: format!(
-                        "network on the CPU: the only adapter is a software one ({}); --backend gpu forces it",
-                        c.gpu.as_ref().map_or("", |g| g.adapter().name.as_str())
-                    ),
-                }
-            }
+            Ok(c) if c.gpu.as_ref().is_some_and(|g| g.adapter().is_software()) => Choice {
+                gpu: None,
+                note: format!(
+                    "network on the CPU: the only adapter is a software one ({}); --backend gpu forces it",
+                    c.gpu.as_ref().map_or("", |g| g.adapter().name.as_str())
+                ),
+            },
             Ok(c) => c,
             Err(e) => Choice {
                 gpu: None,

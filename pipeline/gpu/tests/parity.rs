@@ -6,7 +6,6 @@
 //! skip with a message only when the machine has no adapter at all.
 
 use std::collections::BTreeMap;
-use std::path::PathBuf;
 
 use pipeline::net::{
     CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, StateDict,
@@ -16,33 +15,13 @@ use pipeline_gpu::{Backend, GpuConfig, GpuEngine, GpuError, choose};
 
 const TOL: f64 = 1e-3;
 
-fn data(name: &str) -> Vec<u8> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/data/net")
-        .join(name);
-    std::fs::read(&p).unwrap_or_else(|e| panic!("fixture {}: {e}", p.display()))
-}
+#[path = "../../../tests/common/net_fixtures.rs"]
+mod net_fixtures;
+use net_fixtures::{data, io};
 
-fn io(name: &str) -> BTreeMap<String, Tensor> {
-    StateDict::from_bytes(&data(name))
-        .expect("fixture parses")
-        .tensors
-}
-
+/// `max|a − b| / max|b|`, asserting it is within `TOL`; returns it for the report.
 fn check(what: &str, a: &[f32], b: &[f32]) -> f64 {
-    assert_eq!(a.len(), b.len(), "{what}: length");
-    let scale = b
-        .iter()
-        .fold(0.0f64, |m, &v| m.max(v.abs() as f64))
-        .max(1e-30);
-    let err = a
-        .iter()
-        .zip(b)
-        .fold(0.0f64, |m, (&x, &y)| m.max((x as f64 - y as f64).abs()));
-    let rel = err / scale;
-    eprintln!("gpu parity {what}: max abs err {err:.3e}, scale {scale:.3e}, relative {rel:.3e}");
-    assert!(rel <= TOL, "{what}: relative error {rel:.3e} > {TOL:e}");
-    rel
+    net_fixtures::check_rel("gpu parity", what, a, b, TOL)
 }
 
 fn small_cfg() -> GpuConfig {

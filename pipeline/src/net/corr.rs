@@ -275,6 +275,57 @@ pub fn correlation(
     }
 }
 
+/// [`correlation`] with its edges split between the threads of `threads` (halves, recursively,
+/// on faer's rayon pool; the pipeline spawns nothing). The output is identical to the serial
+/// call's, bit for bit: each edge is computed the same way, only by another thread.
+///
+/// # Panics
+/// As [`correlation`].
+pub fn correlation_par(
+    gmap: &[f32],
+    pyramids: &[&CorrPyramid],
+    edges: &[CorrEdge],
+    coords: &[f32],
+    out: &mut [f32],
+    threads: super::Threads,
+) {
+    assert!(coords.len() >= edges.len() * 18 && out.len() >= edges.len() * CORR_FEATURES);
+    split_edges(
+        gmap,
+        pyramids,
+        edges,
+        &coords[..edges.len() * 18],
+        &mut out[..edges.len() * CORR_FEATURES],
+        threads.par(),
+    );
+}
+
+/// Below this many edges a half is not worth a thread hop.
+const PAR_MIN_EDGES: usize = 64;
+
+fn split_edges(
+    gmap: &[f32],
+    pyramids: &[&CorrPyramid],
+    edges: &[CorrEdge],
+    coords: &[f32],
+    out: &mut [f32],
+    par: faer::Par,
+) {
+    if faer::utils::thread::parallelism_degree(par) <= 1 || edges.len() < 2 * PAR_MIN_EDGES {
+        correlation(gmap, pyramids, edges, coords, out);
+        return;
+    }
+    let mid = edges.len() / 2;
+    let (ea, eb) = edges.split_at(mid);
+    let (ca, cb) = coords.split_at(mid * 18);
+    let (oa, ob) = out.split_at_mut(mid * CORR_FEATURES);
+    faer::utils::thread::join_raw(
+        |p| split_edges(gmap, pyramids, ea, ca, oa, p),
+        |p| split_edges(gmap, pyramids, eb, cb, ob, p),
+        par,
+    );
+}
+
 /// The radius-0 correlation of network.md §6.5 on level 1: per edge and patch pixel, the bilinear
 /// sample of `<g, F>` at the target coordinate; `out` is `[E][3][3]` (block matching reads the
 /// centre `(1, 1)`).

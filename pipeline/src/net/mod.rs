@@ -18,7 +18,8 @@ mod tensors;
 mod update;
 
 pub use corr::{
-    CORR_FEATURES, CORR_RADIUS, CorrEdge, CorrPyramid, correlation, correlation_r0, patchify,
+    CORR_FEATURES, CORR_RADIUS, CorrEdge, CorrPyramid, correlation, correlation_par,
+    correlation_r0, patchify,
 };
 pub use encoder::Norm;
 pub use gemm::Threads;
@@ -28,6 +29,14 @@ pub use tensors::{
     DType, SourceFormat, StateDict, Tensor, f16_to_f32, read_safetensors, write_safetensors,
 };
 pub use update::{Edges, UpdateOut, UpdateScratch, UpdateWeights, neighbors};
+
+/// The default weights shipped inside sdevo: the lite model (dim 16, fnet 32, inet 64) trained
+/// by `training/train.py` on our simulator's data. Used whenever no weights file is given. Model
+/// card (data, steps, losses, measured accuracy, how to reproduce): `pipeline/weights/README.md`.
+pub const BUILTIN_WEIGHTS: &[u8] = include_bytes!("../../weights/sdevo-lite.safetensors");
+
+/// How the built-in weights are named in logs.
+pub const BUILTIN_WEIGHTS_NAME: &str = "built-in sdevo-lite weights";
 
 /// Errors reading or validating a weights file. Each names the key (or entry) and the shapes.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]

@@ -14,7 +14,7 @@
 
 use crate::net::{
     CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, NetError,
-    PatchSelector, SelectError, SplitMix64, Threads, UpdateOut, UpdateScratch, correlation,
+    PatchSelector, SelectError, SplitMix64, Threads, UpdateOut, UpdateScratch, correlation_par,
     correlation_r0, patchify,
 };
 
@@ -247,12 +247,13 @@ impl DevoFrontEnd {
             .iter()
             .map(|s| if right { &s.right } else { &s.left })
             .collect();
-        correlation(
+        correlation_par(
             &self.gmap,
             &pyrs,
             &self.cedges,
             coords,
             &mut self.corr[..e * CORR_FEATURES],
+            self.threads,
         );
         drop(pyrs);
         for (i, edge) in self.cedges.iter().enumerate() {
