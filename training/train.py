@@ -576,6 +576,70 @@ def forward_losses(model, sample, cfg, structure_only):
     return total, logs
 
 
+def flow_pretrain_losses(model, sample, cfg):
+    """Flow pre-training (`--flow-pretrain`; not in DEVO/DPVO, a curriculum for short CPU runs):
+    the update operator alone, RAFT-style, with no BA. Patches of every frame get edges to the
+    frames 1 and 2 before and after; each edge starts at a point between the patch's own position
+    (identity pose: what the motion probe sees) and its GT reprojection (uniform per edge), and
+    `--iters` updates move it by `delta` (detached between iterations) with the hidden state
+    carried; loss = mean |centre + delta − GT| per iteration over edges whose GT is within 32 px."""
+    vox, disps, Ps_R, Ps_t, K4 = sample["voxels"], sample["disps"], sample["R"], sample["t"], sample["K4"]
+    N = vox.shape[0]
+    M = cfg.patches
+    pf = model.patchify
+    fmap = pf.fnet(vox) / 4.0
+    imap = pf.inet(vox) / 4.0
+    score = torch.sigmoid(pf.scorer(vox))[:, 0]
+    hs, ws = score.shape[-2:]
+    xs = torch.randint(0, ws, (N, 3 * M))
+    ys = torch.randint(0, hs, (N, 3 * M))
+    sc = score[torch.arange(N)[:, None], ys, xs]
+    top = sc.topk(M, dim=1).indices
+    cx = torch.gather(xs, 1, top).reshape(-1) + 1
+    cy = torch.gather(ys, 1, top).reshape(-1) + 1
+    fidx = torch.arange(N).repeat_interleave(M)
+    off = torch.arange(-1, 2)
+    py, px = cy[:, None] + off, cx[:, None] + off
+    gmap = fmap[fidx[:, None, None], :, py[:, :, None], px[:, None, :]].permute(0, 3, 1, 2)
+    inp_all = imap[fidx, :, cy, cx]
+    grid_x = px[:, None, :].expand(-1, 3, 3).float()
+    grid_y = py[:, :, None].expand(-1, 3, 3).float()
+    d_gt = disps[fidx[:, None, None], py[:, :, None], px[:, None, :]]
+    patches_gt = torch.stack([grid_x, grid_y, d_gt], 1)
+    pyr = [corr_setup_window(fmap), corr_setup_window(F.avg_pool2d(fmap, 4, 4))]
+    src, dst = [], []
+    for i in range(N):
+        for j in (i - 2, i - 1, i + 1, i + 2):
+            if 0 <= j < N:
+                src.append(i)
+                dst.append(j)
+    ii = torch.tensor(src).repeat_interleave(M)
+    jj = torch.tensor(dst).repeat_interleave(M)
+    kk = (ii * M) + torch.arange(M).repeat(len(src))
+    gt, zgt = reproject(Ps_R, Ps_t, patches_gt, K4, ii, jj, kk)
+    own = torch.stack([grid_x, grid_y], 1)[kk]
+    need0 = (gt - own)[:, :, 1, 1]
+    keep = (zgt[:, 1, 1] > 0.2) & (need0.norm(dim=1) < 32)
+    ii, jj, kk, gt, own = ii[keep], jj[keep], kk[keep], gt[keep], own[keep]
+    u = torch.rand(len(kk))[:, None, None, None]
+    coords = own + (gt - own) * u
+    net = torch.zeros(len(kk), imap.shape[1])
+    total = torch.zeros(())
+    errs = []
+    for _ in range(cfg.iters):
+        coords = coords.detach()
+        corr = correlation_window(gmap, pyr, kk, jj, coords)
+        net, delta, _ = update_op(model.update, net, inp_all[kk], corr, ii, jj, kk)
+        err = (coords[:, :, 1, 1] + delta - gt[:, :, 1, 1]).norm(dim=1)
+        e = err.mean()
+        total = total + e
+        errs.append(float(e.detach()))
+        coords = coords + delta[:, :, None, None]
+    start = float((own + (gt - own) * u - gt)[:, :, 1, 1].norm(dim=1).mean())
+    return total, {"flow": [start], "flow_last": errs[-1], "pose": [], "score": 0.0, "edges": len(kk),
+                   "delta": errs}
+
+
 def _cam_to_world(R, t):
     return inverse(R, t)
 
@@ -764,7 +828,8 @@ def plot_curves(history, path, smooth=20):
         return
     steps = np.array([h["step"] for h in history])
     keys = [("loss", "total loss"), ("flow_last", "flow error, last iteration (1/4-res px)"),
-            ("pose", "pose loss (mean over iterations)"), ("score", "scorer loss")]
+            ("pose", "pose loss (mean over iterations)"), ("score", "scorer loss"),
+            ("delta", "displacement error (--w-delta; 1/4-res px)")]
     fig, axs = plt.subplots(1, len(keys), figsize=(4 * len(keys), 3.2))
     for ax, (k, title) in zip(axs, keys):
         y = np.array([h.get(k, np.nan) for h in history], dtype=float)
@@ -890,7 +955,7 @@ def _eval_model(model, cfg, n):
         sample = sampler.sample()
         _, logs = forward_losses(model.eval(), sample, cfg, False)
         rows.append((logs["flow"][0], logs["flow_last"], float(np.mean(logs["pose"])), logs["score"],
-                     logs.get("ate_rel", float("nan"))))
+                     logs.get("ate_rel", float("nan")), float(np.mean(logs.get("delta", [np.nan])))))
     return np.array(rows)
 
 
@@ -902,7 +967,8 @@ def evaluate(cfg):
     fresh = build_model(ck["size"])
     trained = build_model(ck["size"])
     trained.load_state_dict(ck["model_state_dict"])
-    names = ["flow it0 (px)", "flow last (px)", "pose loss", "scorer loss", "ATE % of path"]
+    names = ["flow it0 (px)", "flow last (px)", "pose loss", "scorer loss", "ATE % of path",
+             "displacement (px)"]
     a = _eval_model(fresh, cfg, cfg.eval)
     b = _eval_model(trained, cfg, cfg.eval)
     print(f"{cfg.eval} fixed samples; untrained (seed {cfg.seed}) vs {cfg.run} at step {ck['steps']}")
@@ -919,6 +985,10 @@ def main():
     ap.add_argument("--run", default="training/runs/lite", help="folder for checkpoint, log, curves")
     ap.add_argument("--size", choices=sorted(SIZES), default="lite")
     ap.add_argument("--steps", type=int, default=20000, help="total optimiser steps of the schedule")
+    ap.add_argument("--flow-pretrain", action="store_true",
+                    help="train the update operator's displacement alone, without BA (flow_pretrain_losses)")
+    ap.add_argument("--init", metavar="CHECKPOINT.pth",
+                    help="a new run starts from this checkpoint's model weights (optimiser and schedule fresh)")
     ap.add_argument("--reschedule", action="store_true",
                     help="resuming: replace the checkpoint's learning-rate schedule by one of --steps steps")
     ap.add_argument("--stop-after", type=int, default=0, help="stop this invocation after N steps (0: run to the end)")
@@ -971,6 +1041,12 @@ def main():
     sched = torch.optim.lr_scheduler.OneCycleLR(opt, cfg.lr, cfg.steps + 100, pct_start=0.01,
                                                 cycle_momentum=False, anneal_strategy="linear")
     step, history = 0, []
+    if cfg.init and not os.path.exists(ckpt_path):
+        ck = torch.load(cfg.init, weights_only=False)
+        if ck["size"] != cfg.size:
+            raise SystemExit(f"{cfg.init} holds a {ck['size']} model, not {cfg.size}")
+        model.load_state_dict(ck["model_state_dict"])
+        print(f"initialised from {cfg.init} (step {ck['steps']} of its run)", flush=True)
     if os.path.exists(ckpt_path):
         ck = torch.load(ckpt_path, weights_only=False)
         if ck["size"] != cfg.size:
@@ -997,6 +1073,7 @@ def main():
         torch.set_rng_state(ck["torch_rng"])
         print(f"resumed {ckpt_path} at step {step}", flush=True)
     if cfg.export:
+        plot_curves(history, os.path.join(cfg.run, "loss_curves.png"))
         export_safetensors(model, cfg.export)
         print(f"wrote {cfg.export} ({cfg.size}, step {step})")
         return
@@ -1026,7 +1103,10 @@ def main():
         sample = sampler.sample()
         so = step < so_steps
         model.train()
-        loss, logs = forward_losses(model, sample, cfg, so)
+        if cfg.flow_pretrain:
+            loss, logs = flow_pretrain_losses(model, sample, cfg)
+        else:
+            loss, logs = forward_losses(model, sample, cfg, so)
         opt.zero_grad()
         if torch.isfinite(loss):
             loss.backward()
