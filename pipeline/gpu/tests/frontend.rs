@@ -2,38 +2,16 @@
 //! small random-weight network, through every call of the `FrontEnd` trait. Skips with a message
 //! only when the machine has no GPU adapter at all.
 
-use std::path::PathBuf;
-
 use pipeline::net::{DevoNet, StateDict, Tensor, Threads};
 use pipeline::track::{DevoFrontEnd, EdgeRef, FrontEnd, PatchRef};
 use pipeline_gpu::GpuFrontEnd;
 
-fn data(name: &str) -> Vec<u8> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-        .join("../../tests/data/net")
-        .join(name);
-    std::fs::read(&p).unwrap_or_else(|e| panic!("fixture {}: {e}", p.display()))
-}
+#[path = "../../../tests/common/net_fixtures.rs"]
+mod net_fixtures;
+use net_fixtures::data;
 
 fn check(what: &str, a: &[f32], b: &[f32]) {
-    assert_eq!(a.len(), b.len(), "{what}: length");
-    let scale = b
-        .iter()
-        .fold(0.0f64, |m, &v| m.max(v.abs() as f64))
-        .max(1e-30);
-    let err = a
-        .iter()
-        .zip(b)
-        .fold(0.0f64, |m, (&x, &y)| m.max((x as f64 - y as f64).abs()));
-    eprintln!(
-        "front end {what}: max abs err {err:.3e}, relative {:.3e}",
-        err / scale
-    );
-    assert!(
-        err / scale <= 1e-3,
-        "{what}: relative error {:.3e}",
-        err / scale
-    );
+    net_fixtures::check_rel("front end", what, a, b, 1e-3);
 }
 
 #[test]
@@ -53,9 +31,7 @@ fn gpu_front_end_matches_the_cpu_front_end() {
     let mut cpu = DevoFrontEnd::new(DevoNet::from_state_dict(&sd).unwrap(), Threads::Single, 42);
     let gc = cpu.prepare(w, h, m, slots).unwrap();
     assert_eq!(gc, gpu.prepare(w, h, m, slots).unwrap(), "same grid");
-    let io = StateDict::from_bytes(&data("small_io.safetensors"))
-        .unwrap()
-        .tensors;
+    let io = net_fixtures::io("small_io.safetensors");
     let v0: &Tensor = &io["voxels"];
     let v1: Vec<f32> = v0.data.iter().rev().map(|x| 0.8 * x).collect();
     let mut cc = [vec![[0.0f32; 2]; m], vec![[0.0f32; 2]; m]];
