@@ -1,31 +1,13 @@
 //! End-to-end tests of the `sdevo` binary: what a user types, what a user sees.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
-fn sdevo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sdevo"))
-        .args(args)
-        .output()
-        .expect("run sdevo")
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{sdevo, text, tmp};
 
 fn bundled() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/evk_mono_2s.mcap")
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("sdevo-cli-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir.join(name)
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 #[test]

@@ -2,35 +2,17 @@
 //! and the plot.
 
 use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
 
 use serde_json::Value;
 
-fn sdevo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sdevo"))
-        .args(args)
-        .output()
-        .expect("run sdevo")
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{sdevo, text, tmp};
 
 fn data(name: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("tests/data/eval")
         .join(name)
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("sdevo-cli-eval-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir.join(name)
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn s(p: &Path) -> &str {

@@ -4,15 +4,11 @@
 //! (tests/data/net/small.safetensors), so these tests check the plumbing, the outputs and the
 //! error paths, not accuracy (the oracle tests and the shipped-weights test do that).
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Output};
+use std::path::Path;
 
-fn sdevo(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_sdevo"))
-        .args(args)
-        .output()
-        .expect("run sdevo")
-}
+#[path = "common/cli.rs"]
+mod cli;
+use cli::{sdevo, text, tmp};
 
 fn data(rel: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -20,20 +16,6 @@ fn data(rel: &str) -> String {
         .to_str()
         .expect("utf-8 path")
         .to_string()
-}
-
-fn tmp(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("sdevo-cli-track-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).expect("temp dir");
-    dir.join(name)
-}
-
-fn text(o: &Output) -> String {
-    format!(
-        "{}{}",
-        String::from_utf8_lossy(&o.stdout),
-        String::from_utf8_lossy(&o.stderr)
-    )
 }
 
 fn weights() -> String {
