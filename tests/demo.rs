@@ -8,7 +8,9 @@ use std::process::Command;
 /// ATE bound (SE(3)-aligned RMSE, % of the ground-truth path) asserted for the shipped weights
 /// on the default demo sequence: measured 6.87 % (pipeline/weights/README.md), so 10 % leaves
 /// room for other CPUs' kernels while still failing for untrained or broken weights (random
-/// weights never initialise). The project's goal is 1 %; these weights do not reach it.
+/// weights never initialise). The project's goal is 1 %; these weights do not reach it, and on
+/// this sequence a standing-still estimate would score 7.05 %: this is a regression test of the
+/// whole path, not a proof of accuracy (pipeline/weights/README.md).
 const ATE_BOUND_PERCENT: f64 = 10.0;
 
 fn out_dir(name: &str) -> PathBuf {
