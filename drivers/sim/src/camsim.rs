@@ -94,6 +94,7 @@ impl Shared<'_> {
             &mut band.scratch_e,
             &mut band.scratch_id,
             &mut band.scratch_hit,
+            crate::render::simd_enabled(),
         );
     }
 

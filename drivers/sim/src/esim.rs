@@ -196,6 +196,8 @@ pub(crate) struct PixelBank {
     noise_rate_hz: Vec<f32>,
     /// Scratch: `(time µs, log correction)` breakpoints of the current interval.
     pieces: Vec<(f64, f32)>,
+    /// Scratch: four interleaved change histograms.
+    hist4: Vec<u32>,
 }
 
 /// Per-interval constants shared by all pixels.
@@ -231,6 +233,7 @@ impl PixelBank {
             next_noise_us: Vec::with_capacity(n),
             noise_rate_hz: Vec::with_capacity(n),
             pieces: Vec::new(),
+            hist4: Vec::new(),
         };
         let cam_seed = hash2(seed, 0xE5_1000 + camera);
         for (i, &l) in l0.iter().enumerate() {
@@ -301,12 +304,18 @@ impl PixelBank {
         }
         let mut max_change = 0.0f32;
         let flickering = pieces.len() > 2;
+        // Four interleaved histograms: neighbours mostly fall in the same bin, and one counter
+        // would chain every increment through a store and a load.
+        let bins = hist.len();
+        let mut sub = std::mem::take(&mut self.hist4);
+        sub.clear();
+        sub.resize(4 * bins, 0);
         let (mut x, mut y) = (0usize, self.y0);
         for (i, &lb) in l1.iter().enumerate() {
             let la = self.l_prev[i];
             let change = (lb - la).abs();
             max_change = max_change.max(change);
-            hist[((change * (1.0 / CHANGE_BIN_WIDTH)) as usize).min(last_bin)] += 1;
+            sub[(i & 3) * bins + ((change * (1.0 / CHANGE_BIN_WIDTH)) as usize).min(last_bin)] += 1;
             if flickering {
                 for w in pieces.windows(2) {
                     let (ta, tb) = (w[0].0, w[1].0);
@@ -317,7 +326,14 @@ impl PixelBank {
                     self.crossings(i, x, y, ta, va, tb, vb, t0, refractory, jitter, keys);
                 }
             } else if la != lb {
-                self.crossings(i, x, y, t0, la, t1, lb, t0, refractory, jitter, keys);
+                // The early exit of `crossings`, inline: most pixels cross nothing.
+                let on = lb > la;
+                let c = if on { self.c_on[i] } else { self.c_off[i] };
+                let c_min = (c - JITTER_REACH * jitter).max(0.01);
+                let l_ref = self.l_ref[i];
+                if !((on && l_ref + c_min > lb) || (!on && l_ref - c_min < lb)) {
+                    self.crossings(i, x, y, t0, la, t1, lb, t0, refractory, jitter, keys);
+                }
             }
             // Background activity and hot pixels.
             while self.next_noise_us[i] <= t1 {
@@ -335,6 +351,10 @@ impl PixelBank {
                 y += 1;
             }
         }
+        for (b, h) in hist.iter_mut().enumerate() {
+            *h = sub[b] + sub[bins + b] + sub[2 * bins + b] + sub[3 * bins + b];
+        }
+        self.hist4 = sub;
         self.pieces = pieces;
         max_change
     }

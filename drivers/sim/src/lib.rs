@@ -532,6 +532,7 @@ impl Simulator {
             &mut e,
             &mut sid,
             &mut hit,
+            render::simd_enabled(),
         );
         out
     }

@@ -34,8 +34,10 @@ pub struct CameraRays {
     height: usize,
     /// Normalised coordinates `(x/z, y/z)` per pixel, row-major.
     rays: Vec<[f64; 2]>,
-    /// The same in `f32`, what the per-frame ray casting uses.
-    rays32: Vec<[f32; 2]>,
+    /// The same in `f32`, what the per-frame ray casting uses, as two planes (`x/z`, `y/z`) so
+    /// that eight neighbours load as one vector.
+    rx32: Vec<f32>,
+    ry32: Vec<f32>,
     /// Size of a pixel in normalised coordinates (≈ 1/f, larger where the lens compresses).
     pix_scale: Vec<f32>,
     tiles_x: usize,
@@ -93,12 +95,14 @@ impl CameraRays {
                 tile_bounds.push(b);
             }
         }
-        let rays32 = rays.iter().map(|r| [r[0] as f32, r[1] as f32]).collect();
+        let rx32 = rays.iter().map(|r| r[0] as f32).collect();
+        let ry32 = rays.iter().map(|r| r[1] as f32).collect();
         Ok(CameraRays {
             width: w,
             height: h,
             rays,
-            rays32,
+            rx32,
+            ry32,
             pix_scale,
             tiles_x,
             tiles_y,
@@ -155,6 +159,25 @@ struct QuadGeo {
     /// Smallest z of the clipped quad: no ray can hit it nearer (candidates are tested in this
     /// order, so a pixel stops at the first quad farther than its best hit).
     z_min: f32,
+}
+
+impl QuadGeo {
+    /// Intersection of ray `(rx, ry, 1)` with the quad nearer than `best`: `(s, a, b)`. Written
+    /// so that NaN (a ray in the plane of a quad through the centre) never hits.
+    #[inline(always)]
+    fn test(&self, rx: f32, ry: f32, best: f32) -> Option<(f32, f32, f32)> {
+        let denom = self.n[0] * rx + self.n[1] * ry + self.n[2];
+        let s = self.n_dot_o / denom;
+        if !(s > NEAR_Z as f32 && s < best) {
+            return None;
+        }
+        let a = s * (self.u[0] * rx + self.u[1] * ry + self.u[2]) - self.u_dot_o;
+        if !(a >= 0.0 && a <= self.size[0]) {
+            return None;
+        }
+        let b = s * (self.v[0] * rx + self.v[1] * ry + self.v[2]) - self.v_dot_o;
+        (b >= 0.0 && b <= self.size[1]).then_some((s, a, b))
+    }
 }
 
 /// How a quad looks, for one frame.
@@ -300,93 +323,153 @@ impl FrameGeometry {
         &self.cand[self.start[i]..self.start[i + 1]]
     }
 
-    /// Irradiance (linear) seen along normalised ray `r`, the surface id (or [`SKY`]) and the
-    /// index of the quad hit (`u32::MAX` for the sky).
-    ///
-    /// `hint`: a quad to test first (the one the previous pixel hit). Any real intersection is
-    /// a valid upper bound on the depth, so it only lets the z-sorted loop stop earlier; the
-    /// nearest hit, and so the result, is the same with or without it.
+    /// The nearest hit of ray `(rx, ry)` among `cand` (z-sorted): `(quad, s, a, b)`, quad
+    /// `u32::MAX` for none. Lane for lane what [`avx2::cast8`] computes.
     #[inline]
-    fn shade_ray(
-        &self,
-        scene: &Scene,
-        cand: &[u32],
-        r: [f32; 2],
-        pix_scale: f32,
-        hint: u32,
-    ) -> (f32, u32, u32) {
-        let [rx, ry] = r;
+    fn cast(&self, cand: &[u32], rx: f32, ry: f32) -> (u32, f32, f32, f32) {
         let mut best = f32::MAX;
-        let mut hit: Option<(usize, f32, f32, f32)> = None;
-        // Written so that NaN (a ray in the plane of a quad through the centre) never hits.
-        let test = |q: &QuadGeo, best: f32| -> Option<(f32, f32, f32)> {
-            let denom = q.n[0] * rx + q.n[1] * ry + q.n[2];
-            let s = q.n_dot_o / denom;
-            if !(s > NEAR_Z as f32 && s < best) {
-                return None;
-            }
-            let a = s * (q.u[0] * rx + q.u[1] * ry + q.u[2]) - q.u_dot_o;
-            if !(a >= 0.0 && a <= q.size[0]) {
-                return None;
-            }
-            let b = s * (q.v[0] * rx + q.v[1] * ry + q.v[2]) - q.v_dot_o;
-            (b >= 0.0 && b <= q.size[1]).then_some((s, a, b))
-        };
-        if let Some(q) = self.quads.get(hint as usize)
-            && let Some((s, a, b)) = test(q, best)
-        {
-            best = s;
-            hit = Some((hint as usize, s, a, b));
-        }
+        let mut hit = (u32::MAX, 0.0, 0.0, 0.0);
         for &qi in cand {
             let q = &self.quads[qi as usize];
             if q.z_min >= best {
                 break;
             }
-            // The hinted quad was tested above (again it could only tie, which `s < best`
-            // rejects).
-            if qi == hint {
-                continue;
-            }
-            if let Some((s, a, b)) = test(q, best) {
+            if let Some((s, a, b)) = q.test(rx, ry, best) {
                 best = s;
-                hit = Some((qi as usize, s, a, b));
+                hit = (qi, s, a, b);
             }
         }
-        match hit {
-            Some((qi, s, a, b)) => {
-                let (q, look) = (&self.quads[qi], &self.looks[qi]);
-                let norm = (rx * rx + ry * ry + 1.0).sqrt();
-                let denom = q.n[0] * rx + q.n[1] * ry + q.n[2];
-                // cos of incidence; footprint stretches by 1/cos along one axis: use the
-                // geometric mean (√) so grazing floors are neither aliased nor over-blurred:
-                // lod = log₂(footprint / √cos) = ½ log₂(footprint² / cos).
-                let cos = (denom.abs() / norm).max(0.02);
-                let footprint = s * pix_scale * norm;
-                let lod = 0.5 * fast_log2(footprint * footprint / cos) + look.log2_inv_texel;
-                let tex = &scene.textures[look.texture];
-                // a, b ≥ 0 and the offset is wrapped, so the coordinates are non-negative.
-                let value = tex.sample_tile(
-                    a * look.inv_texel + look.offset[0],
-                    b * look.inv_texel + look.offset[1],
-                    lod,
-                );
-                (look.shade * value, look.id, qi as u32)
+        hit
+    }
+
+    /// Irradiance at the hit `(s, a, b)` of ray `(rx, ry)` on quad `qi`, its surface id and
+    /// `qi`. Lane for lane what [`avx2::shade8`] computes.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn shade_hit(
+        &self,
+        scene: &Scene,
+        qi: usize,
+        rx: f32,
+        ry: f32,
+        pix_scale: f32,
+        s: f32,
+        a: f32,
+        b: f32,
+    ) -> (f32, u32, u32) {
+        let (q, look) = (&self.quads[qi], &self.looks[qi]);
+        let norm = (rx * rx + ry * ry + 1.0).sqrt();
+        let denom = q.n[0] * rx + q.n[1] * ry + q.n[2];
+        // cos of incidence; footprint stretches by 1/cos along one axis: use the geometric
+        // mean (√) so grazing floors are neither aliased nor over-blurred:
+        // lod = log₂(footprint / √cos) = ½ log₂(footprint² / cos).
+        let cos = (denom.abs() / norm).max(0.02);
+        let footprint = s * pix_scale * norm;
+        let lod = 0.5 * fast_log2(footprint * footprint / cos) + look.log2_inv_texel;
+        let tex = &scene.textures[look.texture];
+        // a, b ≥ 0 and the offset is wrapped, so the coordinates are non-negative.
+        let value = tex.sample_tile(
+            a * look.inv_texel + look.offset[0],
+            b * look.inv_texel + look.offset[1],
+            lod,
+        );
+        (look.shade * value, look.id, qi as u32)
+    }
+
+    /// Irradiance of the sky along ray `(rx, ry)`.
+    #[inline]
+    fn shade_sky(&self, rx: f32, ry: f32) -> (f32, u32, u32) {
+        let rv = Vector3::new(rx as f64, ry as f64, 1.0);
+        let d = self.world_from_cam_rot * rv;
+        let elev = (d.z / d.norm()).max(0.0) as f32;
+        (
+            self.irradiance * (self.sky[0] + (self.sky[1] - self.sky[0]) * elev),
+            SKY,
+            u32::MAX,
+        )
+    }
+
+    /// Eight rays `(rx[l], ry[l])` that share the candidate list `cand` (one tile), with pixel
+    /// sizes `ps`: irradiance, surface id and quad index per ray. With `simd`, ray casting and
+    /// the shading of every quad hit by two or more rays run as AVX2 vectors; the result is
+    /// the same bit for bit.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn rays8(
+        &self,
+        scene: &Scene,
+        cand: &[u32],
+        rx: &[f32; 8],
+        ry: &[f32; 8],
+        ps: &[f32; 8],
+        simd: bool,
+        e: &mut [f32; 8],
+        id: &mut [u32; 8],
+        hit: &mut [u32; 8],
+    ) {
+        #[cfg(target_arch = "x86_64")]
+        if simd {
+            // SAFETY: `simd` is only true where AVX2 was detected at run time (`simd_enabled`).
+            let c = unsafe { avx2::cast8(&self.quads, cand, rx, ry) };
+            let mut todo = 0xFFu32;
+            while todo != 0 {
+                let q = c.qi[todo.trailing_zeros() as usize];
+                let mut same = 0u32;
+                for (l, &ql) in c.qi.iter().enumerate() {
+                    same |= ((ql == q) as u32) << l;
+                }
+                same &= todo;
+                todo &= !same;
+                if q == u32::MAX || same.count_ones() == 1 {
+                    let mut m = same;
+                    while m != 0 {
+                        let l = m.trailing_zeros() as usize;
+                        m &= m - 1;
+                        (e[l], id[l], hit[l]) = if q == u32::MAX {
+                            self.shade_sky(rx[l], ry[l])
+                        } else {
+                            self.shade_hit(
+                                scene, q as usize, rx[l], ry[l], ps[l], c.s[l], c.a[l], c.b[l],
+                            )
+                        };
+                    }
+                    continue;
+                }
+                let qi = q as usize;
+                let look = &self.looks[qi];
+                let mut v = [0.0f32; 8];
+                // SAFETY: as above. Lanes that hit another quad compute garbage (in bounds:
+                // texel indices are masked into their level), which is not kept.
+                unsafe {
+                    avx2::shade8(
+                        &self.quads[qi],
+                        look,
+                        &scene.textures[look.texture],
+                        rx,
+                        ry,
+                        ps,
+                        &c,
+                        &mut v,
+                    )
+                };
+                for l in 0..8 {
+                    if same >> l & 1 == 1 {
+                        (e[l], id[l], hit[l]) = (v[l], look.id, q);
+                    }
+                }
             }
-            None => {
-                let rv = Vector3::new(rx as f64, ry as f64, 1.0);
-                let d = self.world_from_cam_rot * rv;
-                let elev = (d.z / d.norm()).max(0.0) as f32;
-                (
-                    self.irradiance * (self.sky[0] + (self.sky[1] - self.sky[0]) * elev),
-                    SKY,
-                    u32::MAX,
-                )
-            }
+            return;
+        }
+        let _ = simd;
+        for l in 0..8 {
+            (e[l], id[l], hit[l]) = match self.cast(cand, rx[l], ry[l]) {
+                (u32::MAX, ..) => self.shade_sky(rx[l], ry[l]),
+                (qi, s, a, b) => self.shade_hit(scene, qi as usize, rx[l], ry[l], ps[l], s, a, b),
+            };
         }
     }
 
-    /// Linear irradiance and surface id at pixel `(x, y)` (centre ray).
+    /// Linear irradiance, surface id and quad index at pixel `(x, y)` (centre ray).
     #[inline]
     pub(crate) fn pixel(
         &self,
@@ -394,38 +477,51 @@ impl FrameGeometry {
         rays: &CameraRays,
         x: usize,
         y: usize,
-        hint: u32,
     ) -> (f32, u32, u32) {
         let i = y * rays.width + x;
-        self.shade_ray(
-            scene,
-            self.candidates(rays, x, y),
-            rays.rays32[i],
-            rays.pix_scale[i],
-            hint,
-        )
+        let (rx, ry) = (rays.rx32[i], rays.ry32[i]);
+        match self.cast(self.candidates(rays, x, y), rx, ry) {
+            (u32::MAX, ..) => self.shade_sky(rx, ry),
+            (qi, s, a, b) => self.shade_hit(scene, qi as usize, rx, ry, rays.pix_scale[i], s, a, b),
+        }
     }
 
-    /// Mean linear irradiance over the centre and four rotated-grid sub-pixel rays; `hint` is
-    /// the quad the centre ray hit (see [`FrameGeometry::shade_ray`]).
-    pub(crate) fn pixel_supersampled(
+    /// Mean linear irradiance over the centre and four rotated-grid sub-pixel rays of pixels
+    /// `xa` and `xb` of row `y` (one tile; `xa == xb` for a single pixel), given their centre
+    /// irradiances: the eight sub-pixel rays are cast together.
+    #[allow(clippy::too_many_arguments)]
+    fn supersampled_pair(
         &self,
         scene: &Scene,
         rays: &CameraRays,
-        x: usize,
+        xa: usize,
+        xb: usize,
         y: usize,
-        centre: f32,
-        hint: u32,
-    ) -> f32 {
-        let cand = self.candidates(rays, x, y);
-        let ps = rays.pix_scale[y * rays.width + x];
-        let mut sum = centre;
-        for (dx, dy) in SUBSAMPLES {
-            sum += self
-                .shade_ray(scene, cand, rays.ray_at(x, y, dx, dy), ps, hint)
-                .0;
+        centre: [f32; 2],
+        simd: bool,
+    ) -> [f32; 2] {
+        let (mut rx, mut ry, mut ps) = ([0.0f32; 8], [0.0f32; 8], [0.0f32; 8]);
+        for (p, x) in [xa, xb].into_iter().enumerate() {
+            let scale = rays.pix_scale[y * rays.width + x];
+            for (k, &(dx, dy)) in SUBSAMPLES.iter().enumerate() {
+                let [a, b] = rays.ray_at(x, y, dx, dy);
+                (rx[4 * p + k], ry[4 * p + k], ps[4 * p + k]) = (a, b, scale);
+            }
         }
-        sum * 0.2
+        let (mut e, mut id, mut hit) = ([0.0f32; 8], [0u32; 8], [0u32; 8]);
+        self.rays8(
+            scene,
+            self.candidates(rays, xa, y),
+            &rx,
+            &ry,
+            &ps,
+            simd,
+            &mut e,
+            &mut id,
+            &mut hit,
+        );
+        let mean = |c: f32, s: &[f32]| (c + s[0] + s[1] + s[2] + s[3]) * 0.2;
+        [mean(centre[0], &e[..4]), mean(centre[1], &e[4..])]
     }
 }
 
@@ -454,6 +550,24 @@ fn clipped_bounds(corners: &[Vector3<f64>; 4]) -> Option<([f64; 4], f64)> {
     any.then_some((b, z_min))
 }
 
+/// Whether the AVX2 paths run: AVX2 detected at run time, unless the environment variable
+/// `SDEVO_SIMD=portable` asks for the portable code (read once). Both give the same output.
+pub(crate) fn simd_enabled() -> bool {
+    static ENABLED: std::sync::OnceLock<bool> = std::sync::OnceLock::new();
+    *ENABLED.get_or_init(|| {
+        let portable = std::env::var("SDEVO_SIMD").is_ok_and(|v| v == "portable");
+        #[cfg(target_arch = "x86_64")]
+        {
+            !portable && std::arch::is_x86_feature_detected!("avx2")
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        {
+            let _ = portable;
+            false
+        }
+    })
+}
+
 /// log₂ for positive finite `x` to ±0.0014 (exponent plus a least-squares cubic on the mantissa): the mip
 /// level only needs to vary smoothly, and the libm call was 7 % of a frame.
 #[inline]
@@ -479,25 +593,61 @@ pub(crate) fn render_rows(
     scratch_e: &mut Vec<f32>,
     scratch_id: &mut Vec<u32>,
     scratch_hit: &mut Vec<u32>,
+    simd: bool,
 ) {
     let w = rays.width;
     let ya = y0.saturating_sub(1);
     let yb = (y1 + 1).min(rays.height);
-    scratch_e.clear();
-    scratch_id.clear();
-    scratch_hit.clear();
+    let n = (yb - ya) * w;
+    scratch_e.resize(n, 0.0);
+    scratch_id.resize(n, 0);
+    scratch_hit.resize(n, 0);
     for y in ya..yb {
-        let mut hint = u32::MAX;
-        for x in 0..w {
-            let (e, id, hit) = geom.pixel(scene, rays, x, y, hint);
-            hint = hit;
-            scratch_e.push(e);
-            scratch_id.push(id);
-            scratch_hit.push(hit);
+        let r = (y - ya) * w;
+        let (e, id, hit) = (
+            &mut scratch_e[r..r + w],
+            &mut scratch_id[r..r + w],
+            &mut scratch_hit[r..r + w],
+        );
+        // Eight pixels at a time (8 divides the tile width, so they share a candidate list).
+        let w8 = w / 8 * 8;
+        for x0 in (0..w8).step_by(8) {
+            let i0 = y * w + x0;
+            let lanes = |v: &[f32]| -> [f32; 8] { v[i0..i0 + 8].try_into().expect("8 lanes") };
+            geom.rays8(
+                scene,
+                geom.candidates(rays, x0, y),
+                &lanes(&rays.rx32),
+                &lanes(&rays.ry32),
+                &lanes(&rays.pix_scale),
+                simd,
+                (&mut e[x0..x0 + 8]).try_into().expect("8 lanes"),
+                (&mut id[x0..x0 + 8]).try_into().expect("8 lanes"),
+                (&mut hit[x0..x0 + 8]).try_into().expect("8 lanes"),
+            );
+        }
+        for x in w8..w {
+            (e[x], id[x], hit[x]) = geom.pixel(scene, rays, x, y);
         }
     }
     for y in y0..y1 {
         let r = (y - ya) * w;
+        let o = (y - y0) * w;
+        // Silhouette and crease pixels, supersampled in pairs that share a tile.
+        let mut pending: Option<usize> = None;
+        let flush = |out: &mut [f32], xa: usize, xb: usize| {
+            let v = geom.supersampled_pair(
+                scene,
+                rays,
+                xa,
+                xb,
+                y,
+                [scratch_e[r + xa], scratch_e[r + xb]],
+                simd,
+            );
+            out[o + xa] = (v[0] + log_eps).ln();
+            out[o + xb] = (v[1] + log_eps).ln();
+        };
         for x in 0..w {
             let i = r + x;
             let id = scratch_id[i];
@@ -505,18 +655,357 @@ pub(crate) fn render_rows(
                 || (x + 1 < w && scratch_id[i + 1] != id)
                 || (y > ya && scratch_id[i - w] != id)
                 || (y + 1 < yb && scratch_id[i + w] != id);
-            let e = if edge {
-                geom.pixel_supersampled(scene, rays, x, y, scratch_e[i], scratch_hit[i])
-            } else {
-                scratch_e[i]
-            };
-            out[(y - y0) * w + x] = (e + log_eps).ln();
+            if !edge {
+                out[o + x] = (scratch_e[i] + log_eps).ln();
+                continue;
+            }
+            match pending.take() {
+                Some(p) if p / TILE == x / TILE => flush(out, p, x),
+                Some(p) => {
+                    flush(out, p, p);
+                    pending = Some(x);
+                }
+                None => pending = Some(x),
+            }
         }
+        if let Some(p) = pending {
+            flush(out, p, p);
+        }
+    }
+}
+
+/// AVX2 versions of [`FrameGeometry::cast`] and [`FrameGeometry::shade_hit`] for eight rays.
+/// Every operation is the scalar code's, in the same order and without fused multiply-adds, so
+/// the results are the same bit for bit (`avx2_and_portable_renders_are_identical`).
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{NEAR_Z, QuadGeo, QuadLook};
+    use crate::texture::{TEXEL_SCALE, Texture};
+
+    /// Nearest hits of eight rays: quad index (`u32::MAX` for none) and `(s, a, b)`.
+    pub(super) struct Cast8 {
+        pub qi: [u32; 8],
+        pub s: [f32; 8],
+        pub a: [f32; 8],
+        pub b: [f32; 8],
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn set(x: f32) -> __m256 {
+        _mm256_set1_ps(x)
+    }
+
+    /// `(c0·rx + c1·ry) + c2`, the scalar code's association.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn affine(c: [f32; 3], rx: __m256, ry: __m256) -> __m256 {
+        _mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(set(c[0]), rx), _mm256_mul_ps(set(c[1]), ry)),
+            set(c[2]),
+        )
+    }
+
+    /// [`super::FrameGeometry::cast`] for the rays `(rx[l], ry[l])`, `l < 8`.
+    ///
+    /// Panics unless `rx` and `ry` hold at least 8 values.
+    #[target_feature(enable = "avx2")]
+    pub(super) fn cast8(quads: &[QuadGeo], cand: &[u32], rx: &[f32], ry: &[f32]) -> Cast8 {
+        assert!(rx.len() >= 8 && ry.len() >= 8);
+        // SAFETY: 8 values each, checked above.
+        let (rx, ry) = unsafe { (_mm256_loadu_ps(rx.as_ptr()), _mm256_loadu_ps(ry.as_ptr())) };
+        let zero = _mm256_setzero_ps();
+        let near = set(NEAR_Z as f32);
+        let mut best = set(f32::MAX);
+        let mut qi = _mm256_set1_epi32(-1);
+        let (mut aa, mut ba) = (zero, zero);
+        for &c in cand {
+            let q = &quads[c as usize];
+            // Lanes still searching: the scalar loop stops at the first `z_min ≥ best`.
+            let active = _mm256_cmp_ps::<_CMP_LT_OQ>(set(q.z_min), best);
+            if _mm256_movemask_ps(active) == 0 {
+                break;
+            }
+            let s = _mm256_div_ps(set(q.n_dot_o), affine(q.n, rx, ry));
+            let mut m = _mm256_and_ps(
+                active,
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GT_OQ>(s, near),
+                    _mm256_cmp_ps::<_CMP_LT_OQ>(s, best),
+                ),
+            );
+            if _mm256_movemask_ps(m) == 0 {
+                continue;
+            }
+            let a = _mm256_sub_ps(_mm256_mul_ps(s, affine(q.u, rx, ry)), set(q.u_dot_o));
+            m = _mm256_and_ps(
+                m,
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(a, zero),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(a, set(q.size[0])),
+                ),
+            );
+            let b = _mm256_sub_ps(_mm256_mul_ps(s, affine(q.v, rx, ry)), set(q.v_dot_o));
+            m = _mm256_and_ps(
+                m,
+                _mm256_and_ps(
+                    _mm256_cmp_ps::<_CMP_GE_OQ>(b, zero),
+                    _mm256_cmp_ps::<_CMP_LE_OQ>(b, set(q.size[1])),
+                ),
+            );
+            best = _mm256_blendv_ps(best, s, m);
+            aa = _mm256_blendv_ps(aa, a, m);
+            ba = _mm256_blendv_ps(ba, b, m);
+            qi = _mm256_blendv_epi8(qi, _mm256_set1_epi32(c as i32), _mm256_castps_si256(m));
+        }
+        let mut out = Cast8 {
+            qi: [0; 8],
+            s: [0.0; 8],
+            a: [0.0; 8],
+            b: [0.0; 8],
+        };
+        // SAFETY: four arrays of 8 lanes.
+        unsafe {
+            _mm256_storeu_si256(out.qi.as_mut_ptr().cast(), qi);
+            _mm256_storeu_ps(out.s.as_mut_ptr(), best);
+            _mm256_storeu_ps(out.a.as_mut_ptr(), aa);
+            _mm256_storeu_ps(out.b.as_mut_ptr(), ba);
+        }
+        out
+    }
+
+    /// [`super::fast_log2`] per lane.
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn fast_log2(x: __m256) -> __m256 {
+        let bits = _mm256_castps_si256(x);
+        let e = _mm256_sub_epi32(
+            _mm256_and_si256(_mm256_srli_epi32::<23>(bits), _mm256_set1_epi32(0xFF)),
+            _mm256_set1_epi32(127),
+        );
+        let m = _mm256_castsi256_ps(_mm256_or_si256(
+            _mm256_and_si256(bits, _mm256_set1_epi32(0x007F_FFFF)),
+            _mm256_set1_epi32(0x3F80_0000),
+        ));
+        let p = _mm256_add_ps(set(-1.029_558_4), _mm256_mul_ps(set(0.153_924_65), m));
+        let p = _mm256_add_ps(set(3.010_851), _mm256_mul_ps(p, m));
+        let p = _mm256_add_ps(set(-2.133_886_6), _mm256_mul_ps(p, m));
+        _mm256_add_ps(_mm256_cvtepi32_ps(e), p)
+    }
+
+    /// [`Texture::bilinear`] per lane, `level` per lane (≤ the texture's `size_log2`).
+    #[inline]
+    #[target_feature(enable = "avx2")]
+    fn bilinear(
+        pyramid: &[u16],
+        level_start: &[i32],
+        size_log2: i32,
+        level: __m256i,
+        u: __m256,
+        v: __m256,
+    ) -> __m256 {
+        let one = _mm256_set1_epi32(1);
+        // 2^−level, exactly as 1 / (1 << level).
+        let scale = _mm256_castsi256_ps(_mm256_slli_epi32::<23>(_mm256_sub_epi32(
+            _mm256_set1_epi32(127),
+            level,
+        )));
+        let half = set(0.5);
+        let x = _mm256_add_ps(_mm256_mul_ps(u, scale), half);
+        let y = _mm256_add_ps(_mm256_mul_ps(v, scale), half);
+        let xi = _mm256_cvttps_epi32(x);
+        let yi = _mm256_cvttps_epi32(y);
+        let fx = _mm256_sub_ps(x, _mm256_cvtepi32_ps(xi));
+        let fy = _mm256_sub_ps(y, _mm256_cvtepi32_ps(yi));
+        let l = _mm256_sub_epi32(_mm256_set1_epi32(size_log2), level);
+        let b = _mm256_min_epi32(l, _mm256_set1_epi32(crate::texture::BLOCK_LOG2 as i32));
+        let mask = _mm256_sub_epi32(_mm256_sllv_epi32(one, l), one);
+        let m = _mm256_sub_epi32(_mm256_sllv_epi32(one, b), one);
+        let b2 = _mm256_add_epi32(b, b);
+        let lb = _mm256_add_epi32(l, b);
+        let px = |x: __m256i| {
+            let x = _mm256_and_si256(x, mask);
+            _mm256_or_si256(
+                _mm256_sllv_epi32(_mm256_srlv_epi32(x, b), b2),
+                _mm256_and_si256(x, m),
+            )
+        };
+        let py = |y: __m256i| {
+            let y = _mm256_and_si256(y, mask);
+            _mm256_or_si256(
+                _mm256_sllv_epi32(_mm256_srlv_epi32(y, b), lb),
+                _mm256_sllv_epi32(_mm256_and_si256(y, m), b),
+            )
+        };
+        let (xa, xb) = (px(_mm256_sub_epi32(xi, one)), px(xi));
+        let (ya, yb) = (py(_mm256_sub_epi32(yi, one)), py(yi));
+        // SAFETY (of the gathers): `level ≤ size_log2 < level_start.len()`; every texel index
+        // is `start + (i & (len − 1))` inside its level, and the pyramid's padding texel keeps
+        // the 32-bit read of the last one inside the allocation.
+        assert!(
+            level_start.len() > size_log2 as usize
+                && pyramid.len() > level_start[size_log2 as usize] as usize
+        );
+        let start = unsafe { _mm256_i32gather_epi32::<4>(level_start.as_ptr(), level) };
+        let len_m = _mm256_sub_epi32(_mm256_sllv_epi32(one, _mm256_add_epi32(l, l)), one);
+        let base = pyramid.as_ptr().cast::<i32>();
+        let low = _mm256_set1_epi32(0xFFFF);
+        let at = |i: __m256i| {
+            let idx = _mm256_add_epi32(start, _mm256_and_si256(i, len_m));
+            _mm256_cvtepi32_ps(_mm256_and_si256(
+                unsafe { _mm256_i32gather_epi32::<2>(base, idx) },
+                low,
+            ))
+        };
+        let (t00, t01) = (at(_mm256_add_epi32(ya, xa)), at(_mm256_add_epi32(ya, xb)));
+        let (t10, t11) = (at(_mm256_add_epi32(yb, xa)), at(_mm256_add_epi32(yb, xb)));
+        let top = _mm256_add_ps(t00, _mm256_mul_ps(_mm256_sub_ps(t01, t00), fx));
+        let bot = _mm256_add_ps(t10, _mm256_mul_ps(_mm256_sub_ps(t11, t10), fx));
+        _mm256_add_ps(top, _mm256_mul_ps(_mm256_sub_ps(bot, top), fy))
+    }
+
+    /// [`super::FrameGeometry::shade_hit`] for eight rays that hit the same quad `q`: the
+    /// irradiance per lane into `e[..8]`.
+    ///
+    /// Panics unless `rx`, `ry`, `ps` and `e` hold at least 8 values.
+    #[allow(clippy::too_many_arguments)]
+    #[target_feature(enable = "avx2")]
+    pub(super) fn shade8(
+        q: &QuadGeo,
+        look: &QuadLook,
+        tex: &Texture,
+        rx: &[f32],
+        ry: &[f32],
+        ps: &[f32],
+        hit: &Cast8,
+        e: &mut [f32],
+    ) {
+        assert!(rx.len() >= 8 && ry.len() >= 8 && ps.len() >= 8 && e.len() >= 8);
+        // SAFETY: 8 values each, checked above.
+        let (rx, ry, ps, s, a, b) = unsafe {
+            (
+                _mm256_loadu_ps(rx.as_ptr()),
+                _mm256_loadu_ps(ry.as_ptr()),
+                _mm256_loadu_ps(ps.as_ptr()),
+                _mm256_loadu_ps(hit.s.as_ptr()),
+                _mm256_loadu_ps(hit.a.as_ptr()),
+                _mm256_loadu_ps(hit.b.as_ptr()),
+            )
+        };
+        let norm = _mm256_sqrt_ps(_mm256_add_ps(
+            _mm256_add_ps(_mm256_mul_ps(rx, rx), _mm256_mul_ps(ry, ry)),
+            set(1.0),
+        ));
+        let denom = affine(q.n, rx, ry);
+        let abs = _mm256_and_ps(denom, _mm256_castsi256_ps(_mm256_set1_epi32(0x7FFF_FFFF)));
+        // `max(x, 0.02)` returns 0.02 for a NaN `x`, as `f32::max` does.
+        let cos = _mm256_max_ps(_mm256_div_ps(abs, norm), set(0.02));
+        let footprint = _mm256_mul_ps(_mm256_mul_ps(s, ps), norm);
+        let lod = _mm256_add_ps(
+            _mm256_mul_ps(
+                set(0.5),
+                fast_log2(_mm256_div_ps(_mm256_mul_ps(footprint, footprint), cos)),
+            ),
+            set(look.log2_inv_texel),
+        );
+        let u = _mm256_add_ps(_mm256_mul_ps(a, set(look.inv_texel)), set(look.offset[0]));
+        let v = _mm256_add_ps(_mm256_mul_ps(b, set(look.inv_texel)), set(look.offset[1]));
+        // Texture::sample_tile.
+        let size_log2 = tex.size_log2() as i32;
+        let (pyramid, level_start) = tex.pyramid_parts();
+        let max_level = _mm256_set1_epi32(size_log2);
+        let lod = _mm256_min_ps(
+            _mm256_max_ps(lod, _mm256_setzero_ps()),
+            set(size_log2 as f32),
+        );
+        let l0 = _mm256_cvttps_epi32(lod);
+        let f = _mm256_sub_ps(lod, _mm256_cvtepi32_ps(l0));
+        let t0 = bilinear(pyramid, level_start, size_log2, l0, u, v);
+        let l1 = _mm256_min_epi32(_mm256_add_epi32(l0, _mm256_set1_epi32(1)), max_level);
+        let t1 = bilinear(pyramid, level_start, size_log2, l1, u, v);
+        let one_level = _mm256_or_ps(
+            _mm256_cmp_ps::<_CMP_LE_OQ>(f, set(1e-3)),
+            _mm256_castsi256_ps(_mm256_cmpeq_epi32(l0, max_level)),
+        );
+        let mixed = _mm256_add_ps(t0, _mm256_mul_ps(_mm256_sub_ps(t1, t0), f));
+        let value = _mm256_mul_ps(
+            _mm256_blendv_ps(mixed, t0, one_level),
+            set(1.0 / TEXEL_SCALE),
+        );
+        // SAFETY: `e` holds 8 values, checked above.
+        unsafe { _mm256_storeu_ps(e.as_mut_ptr(), _mm256_mul_ps(set(look.shade), value)) };
     }
 }
 
 #[cfg(test)]
 mod tests {
+    use crate::{SimConfig, Simulator};
+    use events::CameraId;
+
+    #[test]
+    fn avx2_and_portable_renders_are_identical() {
+        if !super::simd_enabled() {
+            eprintln!("no AVX2 on this CPU (or SDEVO_SIMD=portable): nothing to compare");
+            return;
+        }
+        // Indoor (every ray hits) and street (sky, far geometry) scenes, a lens whose width is
+        // not a multiple of 8 (the scalar tail), several poses.
+        for (scene, camera) in [
+            ("room", "gen3-vga"),
+            ("street", "davis346"),
+            ("desk", "davis240"),
+        ] {
+            let sim = Simulator::new(SimConfig {
+                scene: scene.into(),
+                camera: camera.into(),
+                duration_s: 1.0,
+                seed: 3,
+                scene_options: crate::SceneOptions {
+                    texture_size: 256,
+                    moving_objects: 2,
+                    ..Default::default()
+                },
+                ..SimConfig::default()
+            })
+            .unwrap();
+            let rays = &sim.rays[0];
+            let (w, h) = (rays.width(), rays.height());
+            for t_us in [0, 333_000, 910_000] {
+                let world_from_cam = sim.world_from_cam(CameraId::Left, t_us);
+                let mut geom = super::FrameGeometry::default();
+                geom.prepare(
+                    &sim.scene,
+                    rays,
+                    &world_from_cam,
+                    t_us as f64 * 1e-6,
+                    1.0,
+                    0..h,
+                );
+                let render = |simd: bool| {
+                    let mut out = vec![0.0f32; w * h];
+                    let (mut e, mut id, mut hit) = (Vec::new(), Vec::new(), Vec::new());
+                    super::render_rows(
+                        &geom, &sim.scene, rays, 0, h, 0.005, &mut out, &mut e, &mut id, &mut hit,
+                        simd,
+                    );
+                    (out, id)
+                };
+                let (a, ida) = render(true);
+                let (b, idb) = render(false);
+                assert_eq!(ida, idb, "{scene} t={t_us}: surface ids differ");
+                let differ = a
+                    .iter()
+                    .zip(&b)
+                    .filter(|(x, y)| x.to_bits() != y.to_bits())
+                    .count();
+                assert_eq!(differ, 0, "{scene} t={t_us}: {differ} pixels differ");
+                assert!(a.iter().all(|v| v.is_finite()));
+            }
+        }
+    }
+
     #[test]
     fn fast_log2_is_close() {
         for k in 0..2000 {

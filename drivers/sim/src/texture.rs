@@ -24,18 +24,21 @@ pub struct Texture {
     size_log2: u32,
     texels: Vec<f32>,
     mean: f32,
-    /// Every level, quantised, level 0 first.
+    /// Every level, quantised, level 0 first, plus one padding texel at the end (the AVX2
+    /// path gathers 32 bits at a texel's address and keeps the low 16).
     pyramid: Vec<u16>,
     /// Start of each level in `pyramid`.
     level_start: Vec<usize>,
+    /// The same as `i32`, for the AVX2 path's gathers.
+    level_start32: Vec<i32>,
 }
 
 /// Scale of the quantised texels.
-const TEXEL_SCALE: f32 = 65535.0;
+pub(crate) const TEXEL_SCALE: f32 = 65535.0;
 /// log₂ of the side of the square blocks each level is stored in (8×8 `u16` = two cache
 /// lines): the 2×2 footprint of a bilinear fetch then nearly always lies in one block, where
 /// row-major storage needs a second cache line (a row of a 1024² texture apart) for every fetch.
-const BLOCK_LOG2: u32 = 3;
+pub(crate) const BLOCK_LOG2: u32 = 3;
 
 /// Position of texel `(x, y)` (`x, y < 2^size_log2`) in a level stored in square blocks.
 #[inline]
@@ -91,13 +94,32 @@ impl Texture {
             prev = next;
             s = h;
         }
+        pyramid.push(0);
+        let level_start32 = level_start
+            .iter()
+            .map(|&s| i32::try_from(s).expect("texture pyramid below 2^31 texels"))
+            .collect();
         Texture {
             size_log2,
             texels,
             mean: prev[0],
             pyramid,
             level_start,
+            level_start32,
         }
+    }
+
+    /// log₂ of the width.
+    #[inline]
+    pub(crate) fn size_log2(&self) -> u32 {
+        self.size_log2
+    }
+
+    /// The quantised pyramid (with its padding texel) and the start of each level, for the
+    /// AVX2 sampler.
+    #[inline]
+    pub(crate) fn pyramid_parts(&self) -> (&[u16], &[i32]) {
+        (&self.pyramid, &self.level_start32)
     }
 
     /// Width (and height) in texels.
