@@ -602,32 +602,40 @@ pub(crate) fn render_rows(
     scratch_e.resize(n, 0.0);
     scratch_id.resize(n, 0);
     scratch_hit.resize(n, 0);
-    for y in ya..yb {
-        let r = (y - ya) * w;
-        let (e, id, hit) = (
-            &mut scratch_e[r..r + w],
-            &mut scratch_id[r..r + w],
-            &mut scratch_hit[r..r + w],
-        );
-        // Eight pixels at a time (8 divides the tile width, so they share a candidate list).
-        let w8 = w / 8 * 8;
-        for x0 in (0..w8).step_by(8) {
-            let i0 = y * w + x0;
-            let lanes = |v: &[f32]| -> [f32; 8] { v[i0..i0 + 8].try_into().expect("8 lanes") };
-            geom.rays8(
-                scene,
-                geom.candidates(rays, x0, y),
-                &lanes(&rays.rx32),
-                &lanes(&rays.ry32),
-                &lanes(&rays.pix_scale),
-                simd,
-                (&mut e[x0..x0 + 8]).try_into().expect("8 lanes"),
-                (&mut id[x0..x0 + 8]).try_into().expect("8 lanes"),
-                (&mut hit[x0..x0 + 8]).try_into().expect("8 lanes"),
-            );
-        }
-        for x in w8..w {
-            (e[x], id[x], hit[x]) = geom.pixel(scene, rays, x, y);
+    // Tile by tile, eight pixels at a time (8 divides the tile width, so they share a
+    // candidate list): a tile's texels stay in the L1 cache between its rows, where a whole
+    // sensor row walks through tens of kilobytes of each texture level.
+    let w8 = w / 8 * 8;
+    for ty in ya / TILE..yb.div_ceil(TILE) {
+        let (ty0, ty1) = ((ty * TILE).max(ya), ((ty + 1) * TILE).min(yb));
+        for tx in 0..w.div_ceil(TILE) {
+            let (tx0, tx1) = (tx * TILE, ((tx + 1) * TILE).min(w));
+            for y in ty0..ty1 {
+                let r = (y - ya) * w;
+                let mut x0 = tx0;
+                while x0 + 8 <= tx1.min(w8) {
+                    let i0 = y * w + x0;
+                    let lanes =
+                        |v: &[f32]| -> [f32; 8] { v[i0..i0 + 8].try_into().expect("8 lanes") };
+                    let k = r + x0;
+                    geom.rays8(
+                        scene,
+                        geom.candidates(rays, x0, y),
+                        &lanes(&rays.rx32),
+                        &lanes(&rays.ry32),
+                        &lanes(&rays.pix_scale),
+                        simd,
+                        (&mut scratch_e[k..k + 8]).try_into().expect("8 lanes"),
+                        (&mut scratch_id[k..k + 8]).try_into().expect("8 lanes"),
+                        (&mut scratch_hit[k..k + 8]).try_into().expect("8 lanes"),
+                    );
+                    x0 += 8;
+                }
+                for x in x0..tx1 {
+                    (scratch_e[r + x], scratch_id[r + x], scratch_hit[r + x]) =
+                        geom.pixel(scene, rays, x, y);
+                }
+            }
         }
     }
     for y in y0..y1 {
@@ -923,17 +931,20 @@ mod avx2 {
         let l0 = _mm256_cvttps_epi32(lod);
         let f = _mm256_sub_ps(lod, _mm256_cvtepi32_ps(l0));
         let t0 = bilinear(pyramid, level_start, size_log2, l0, u, v);
-        let l1 = _mm256_min_epi32(_mm256_add_epi32(l0, _mm256_set1_epi32(1)), max_level);
-        let t1 = bilinear(pyramid, level_start, size_log2, l1, u, v);
         let one_level = _mm256_or_ps(
             _mm256_cmp_ps::<_CMP_LE_OQ>(f, set(1e-3)),
             _mm256_castsi256_ps(_mm256_cmpeq_epi32(l0, max_level)),
         );
-        let mixed = _mm256_add_ps(t0, _mm256_mul_ps(_mm256_sub_ps(t1, t0), f));
-        let value = _mm256_mul_ps(
-            _mm256_blendv_ps(mixed, t0, one_level),
-            set(1.0 / TEXEL_SCALE),
-        );
+        // The second level only where some lane blends it in (magnified textures need none).
+        let t = if _mm256_movemask_ps(one_level) == 0xFF {
+            t0
+        } else {
+            let l1 = _mm256_min_epi32(_mm256_add_epi32(l0, _mm256_set1_epi32(1)), max_level);
+            let t1 = bilinear(pyramid, level_start, size_log2, l1, u, v);
+            let mixed = _mm256_add_ps(t0, _mm256_mul_ps(_mm256_sub_ps(t1, t0), f));
+            _mm256_blendv_ps(mixed, t0, one_level)
+        };
+        let value = _mm256_mul_ps(t, set(1.0 / TEXEL_SCALE));
         // SAFETY: `e` holds 8 values, checked above.
         unsafe { _mm256_storeu_ps(e.as_mut_ptr(), _mm256_mul_ps(set(look.shade), value)) };
     }

@@ -499,13 +499,17 @@ fn lattice(period: i64, seed: u64) -> Vec<f64> {
 
 /// Smooth lattice value noise in `[-1, 1]`, period `period` lattice cells (seamless tiling),
 /// from the octave's [`lattice`].
+///
+/// `x, y ≥ 0` and `period` a power of two (what [`fbm`] passes): the floor is a truncation and
+/// the wrap a mask (`floor` is a libm call on x86-64's baseline, `rem_euclid` a division).
 fn value_noise(x: f64, y: f64, period: i64, lattice: &[f64]) -> f64 {
-    let (x0, y0) = (x.floor(), y.floor());
+    debug_assert!(x >= 0.0 && y >= 0.0 && (period as u64).is_power_of_two());
+    let (ix, iy) = (x as i64, y as i64);
+    let (x0, y0) = (ix as f64, iy as f64);
     let (fx, fy) = (x - x0, y - y0);
     let (sx, sy) = (fx * fx * (3.0 - 2.0 * fx), fy * fy * (3.0 - 2.0 * fy));
-    let (ix, iy) = (x0 as i64, y0 as i64);
-    let at =
-        |i: i64, j: i64| lattice[(i.rem_euclid(period) * period + j.rem_euclid(period)) as usize];
+    let wrap = period - 1;
+    let at = |i: i64, j: i64| lattice[((i & wrap) * period + (j & wrap)) as usize];
     let top = at(ix, iy) + (at(ix + 1, iy) - at(ix, iy)) * sx;
     let bot = at(ix, iy + 1) + (at(ix + 1, iy + 1) - at(ix, iy + 1)) * sx;
     top + (bot - top) * sy
