@@ -1,4 +1,5 @@
-//! EVT 3.0: any bytes, cut anywhere, into small batches.
+//! EVT 3.0: any bytes, cut anywhere, into small batches; a 1280 × 720 sensor, or (odd first
+//! byte) 0 × 0, which accepts any coordinate (vector bases up to 2^16, the widest columns).
 #![no_main]
 use events::{CameraId, EventBatch};
 use formats::{Decoder, evt3::Evt3Decoder};
@@ -7,7 +8,8 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
     let Some((&split, rest)) = data.split_first() else {
         return;
     };
-    let mut d = Evt3Decoder::new(1280, 720);
+    let (w, h) = if split & 1 == 0 { (1280, 720) } else { (0, 0) };
+    let mut d = Evt3Decoder::new(w, h);
     let mut b = EventBatch::with_capacity(CameraId::Left, 12 + split as usize);
     let cut = (split as usize * 7) % (rest.len() + 1);
     for piece in [&rest[..cut], &rest[cut..]] {
@@ -16,7 +18,10 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
             b.clear();
             let n = d.decode(p, &mut b);
             assert!(b.events.len() <= b.capacity());
-            assert!(b.events.iter().all(|e| e.x < 1280 && e.y < 720));
+            if w != 0 {
+                assert!(b.events.iter().all(|e| e.x < w && e.y < h));
+            }
+            assert!(b.events.iter().all(|e| e.y < 2048));
             p = &p[n..];
         }
     }

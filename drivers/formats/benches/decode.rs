@@ -1,13 +1,17 @@
 //! Decoding throughput (events/s) on the real recordings in ../shared/data/real: EVT 3.0 beside
-//! the `evt3` crate (the peer, same bytes, same run), and EVT 2.0. Both decoders write the whole
+//! the `evt3` crate and `neuromorphic-drivers`' EVT 3 adapter (the peers, same bytes, same run),
+//! and EVT 2.0. Both decoders write the whole
 //! file into output allocated once; ours goes through the `Decoder` trait into an `EventBatch`.
 //! Skips with a message when the shared data is absent.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use events::{CameraId, EventBatch};
 use formats::{Decoder, evt2::Evt2Decoder, evt3::Evt3Decoder, raw::parse_header};
+use neuromorphic_drivers::adapters::evt3::Adapter as NdEvt3;
+use neuromorphic_drivers::types::{PolarityEvent, TriggerEvent as NdTrigger};
 use std::hint::black_box;
 
 fn payload(rel: &str) -> Option<Vec<u8>> {
@@ -29,10 +33,40 @@ fn ours(mut d: impl Decoder, data: &[u8], batch: &mut EventBatch) -> usize {
     batch.events.len()
 }
 
-/// Our EVT 3.0 decoder beside the `evt3` crate on the same bytes, in one criterion group (both
-/// must agree on the event count first).
-fn evt3_beside_peer(c: &mut Criterion, group: String, data: &[u8], batch: &mut EventBatch) {
-    let n = ours(Evt3Decoder::new(1280, 720), data, batch);
+/// CPU time of the calling thread: on the shared, loaded machine a descheduled bench thread
+/// does not count, so ours and the peers are compared on the work they did.
+fn thread_cpu() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "CLOCK_THREAD_CPUTIME_ID unavailable");
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Runs `f` `iters` times and returns the thread CPU time it took.
+fn cpu_time(iters: u64, mut f: impl FnMut() -> usize) -> Duration {
+    let t0 = thread_cpu();
+    for _ in 0..iters {
+        black_box(f());
+    }
+    thread_cpu() - t0
+}
+
+/// Piece size of the streaming shape: 4 KiB of words (at most 24 Ki events), so the output of
+/// every decoder stays in the core's L2 cache as it does when the USB and replay paths decode
+/// into reused batches.
+const PIECE: usize = 4 << 10;
+
+/// Our EVT 3.0 decoder beside the `evt3` crate and `neuromorphic-drivers`' EVT 3 adapter on the
+/// same bytes, in one criterion group (all must agree on the event count first). Two shapes:
+/// the whole input into one output allocated once, and streaming (4 KiB pieces into a reused
+/// batch / vector). Times are thread CPU time.
+fn evt3_beside_peers(c: &mut Criterion, group: String, data: &[u8], batch: &mut EventBatch) {
+    let (w, h) = (1280, 720);
+    let n = ours(Evt3Decoder::new(w, h), data, batch);
     let (mut cd, mut trig) = (Vec::with_capacity(n), Vec::new());
     evt3_peer::Evt3Decoder::new()
         .decode_bytes(data, &mut cd, &mut trig)
@@ -40,21 +74,99 @@ fn evt3_beside_peer(c: &mut Criterion, group: String, data: &[u8], batch: &mut E
     assert_eq!(
         cd.len(),
         n,
-        "{group}: peer and ours disagree on the event count"
+        "{group}: evt3 crate and ours disagree on the event count"
     );
+    let mut nd: Vec<PolarityEvent<u64, u16, u16>> = Vec::with_capacity(n);
+    let mut nd_trig: Vec<NdTrigger<u64, u8>> = Vec::new();
+    NdEvt3::from_dimensions(w, h).convert(data, |e| nd.push(e), |t| nd_trig.push(t));
+    assert_eq!(
+        nd.len(),
+        n,
+        "{group}: neuromorphic-drivers and ours disagree on the event count"
+    );
+
     let mut g = c.benchmark_group(group);
     g.throughput(Throughput::Elements(n as u64));
     g.bench_function("sdevo", |b| {
-        b.iter(|| ours(Evt3Decoder::new(1280, 720), black_box(data), batch))
+        b.iter_custom(|it| cpu_time(it, || ours(Evt3Decoder::new(w, h), black_box(data), batch)))
     });
     g.bench_function("evt3-crate", |b| {
-        b.iter(|| {
-            cd.clear();
-            trig.clear();
-            evt3_peer::Evt3Decoder::new()
-                .decode_bytes(black_box(data), &mut cd, &mut trig)
-                .expect("peer decodes");
-            cd.len()
+        b.iter_custom(|it| {
+            cpu_time(it, || {
+                cd.clear();
+                trig.clear();
+                evt3_peer::Evt3Decoder::new()
+                    .decode_bytes(black_box(data), &mut cd, &mut trig)
+                    .expect("peer decodes");
+                cd.len()
+            })
+        })
+    });
+    g.bench_function("neuromorphic-drivers", |b| {
+        b.iter_custom(|it| {
+            cpu_time(it, || {
+                nd.clear();
+                nd_trig.clear();
+                NdEvt3::from_dimensions(w, h).convert(
+                    black_box(data),
+                    |e| nd.push(e),
+                    |t| nd_trig.push(t),
+                );
+                nd.len()
+            })
+        })
+    });
+
+    let mut small = EventBatch::with_capacity(CameraId::Left, 1 << 15);
+    g.bench_function("sdevo-streaming", |b| {
+        b.iter_custom(|it| {
+            cpu_time(it, || {
+                let mut d = Evt3Decoder::new(w, h);
+                let mut total = 0;
+                for piece in black_box(data).chunks(PIECE) {
+                    let mut rest = piece;
+                    while !rest.is_empty() {
+                        small.clear();
+                        rest = &rest[d.decode(rest, &mut small)..];
+                        total += small.events.len();
+                    }
+                }
+                assert_eq!(total, n);
+                total
+            })
+        })
+    });
+    g.bench_function("evt3-crate-streaming", |b| {
+        b.iter_custom(|it| {
+            cpu_time(it, || {
+                let mut d = evt3_peer::Evt3Decoder::new();
+                let mut total = 0;
+                for piece in black_box(data).chunks(PIECE) {
+                    cd.clear();
+                    trig.clear();
+                    d.decode_bytes(piece, &mut cd, &mut trig)
+                        .expect("peer decodes");
+                    total += cd.len();
+                }
+                assert_eq!(total, n);
+                total
+            })
+        })
+    });
+    g.bench_function("neuromorphic-drivers-streaming", |b| {
+        b.iter_custom(|it| {
+            cpu_time(it, || {
+                let mut d = NdEvt3::from_dimensions(w, h);
+                let mut total = 0;
+                for piece in black_box(data).chunks(PIECE) {
+                    nd.clear();
+                    nd_trig.clear();
+                    d.convert(piece, |e| nd.push(e), |t| nd_trig.push(t));
+                    total += nd.len();
+                }
+                assert_eq!(total, n);
+                total
+            })
         })
     });
     g.finish();
@@ -64,7 +176,7 @@ fn evt3(c: &mut Criterion) {
     for rel in ["faery-0.7.1/evt3.raw", "expelliarmus/evt3_sample.raw"] {
         let Some(data) = payload(rel) else { return };
         let mut batch = EventBatch::with_capacity(CameraId::Left, 2_000_000);
-        evt3_beside_peer(c, format!("evt3/{rel}"), &data, &mut batch);
+        evt3_beside_peers(c, format!("evt3/{rel}"), &data, &mut batch);
     }
 }
 
@@ -135,7 +247,7 @@ fn evt3_vectors(c: &mut Criterion) {
     for (name, full) in [("full-masks", true), ("random-masks", false)] {
         let data = vector_stream(full);
         let mut batch = EventBatch::with_capacity(CameraId::Left, data.len() * 6 + 16);
-        evt3_beside_peer(c, format!("evt3-vectors/{name}"), &data, &mut batch);
+        evt3_beside_peers(c, format!("evt3-vectors/{name}"), &data, &mut batch);
     }
 }
 

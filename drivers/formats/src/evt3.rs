@@ -8,7 +8,7 @@
 //!   24-bit wrap (16.78 s); smaller backward steps are taken as they are (they are bit errors in
 //!   the camera's stream, and repairing them would disagree with the reference).
 
-use std::mem::MaybeUninit;
+use std::mem::{MaybeUninit, offset_of, size_of};
 
 use events::{Event, EventBatch, Polarity, SensorTime, TriggerEvent};
 
@@ -35,6 +35,76 @@ const MAX_TIME_BASE_US: i64 = ((1 << 12) - 1) << 12;
 const LOOP_THRESHOLD_US: i64 = MAX_TIME_BASE_US - (10 << 12);
 /// Most events one word can emit (VECT_12).
 const MAX_EVENTS_PER_WORD: usize = 12;
+
+// The hot loop writes an event as two 64-bit words: `t`, then x | y << 16 | polarity << 32 in
+// little-endian byte order (the padding after `polarity` gets zeros). That is `Event`'s layout,
+// checked here so that a change to it fails the build instead of the decode.
+const _: () = assert!(
+    size_of::<Event>() == 16
+        && offset_of!(Event, t) == 0
+        && offset_of!(Event, x) == 8
+        && offset_of!(Event, y) == 10
+        && offset_of!(Event, polarity) == 12
+);
+
+/// The second word of an event written by [`put`]: `x` in bits 0..16, `y` in 16..32, the
+/// polarity bit (0 or 1) at bit 32.
+#[inline(always)]
+fn hi_word(x: u32, y: u32, polarity_bit: u32) -> u64 {
+    x as u64 | (y as u64) << 16 | (polarity_bit as u64) << 32
+}
+
+/// Writes one event as two 64-bit stores (the field-by-field write is four).
+#[inline(always)]
+fn put(slot: &mut MaybeUninit<Event>, t: i64, hi: u64) {
+    let p = slot.as_mut_ptr().cast::<u64>();
+    // SAFETY: `slot` is 16 bytes, 8-aligned (`Event`'s size and alignment, asserted above);
+    // the bytes written are a valid `Event`: `t` at offset 0, x and y at 8 and 10, a polarity
+    // byte of 0 or 1 (`Off`/`On`, `repr(u8)`) at 12, padding at 13..16.
+    unsafe {
+        p.write(t as u64);
+        p.add(1).write(hi.to_le());
+    }
+}
+
+/// Writes the events of one vector word: slot `k` gets the column `i` for every `i` in 0..12, and
+/// `k` moves on by bit `i` of `mask`, so the kept events end up packed at the front, without a
+/// branch per event and without a loop whose length follows the mask. Returns how many were
+/// kept. `hi` is the [`hi_word`] of column 0; column `i` adds `i` to it.
+#[inline(always)]
+fn expand(
+    slots: &mut [MaybeUninit<Event>; MAX_EVENTS_PER_WORD],
+    t: i64,
+    hi: u64,
+    mask: u32,
+) -> usize {
+    let mut k = 0usize;
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{__m128i, _mm_add_epi64, _mm_set_epi64x, _mm_storeu_si128};
+        // One 16-byte store per slot (SSE2, part of every x86-64): the low lane is `t`, the
+        // high lane the second word; little-endian, as the layout assertion above requires.
+        // SAFETY: SSE2 is always present on x86-64. `k <= i < 12`, so every store is inside
+        // `slots` (16 bytes per slot; the unaligned store needs no alignment), and the bytes
+        // written form a valid `Event` (see `put`).
+        unsafe {
+            let event = _mm_set_epi64x(hi as i64, t);
+            let base = slots.as_mut_ptr().cast::<__m128i>();
+            for i in 0..MAX_EVENTS_PER_WORD {
+                let v = _mm_add_epi64(event, _mm_set_epi64x(i as i64, 0));
+                _mm_storeu_si128(base.add(k), v);
+                k += ((mask >> i) & 1) as usize;
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    for i in 0..MAX_EVENTS_PER_WORD {
+        // SAFETY: `k <= i < 12 == slots.len()` (k grows by at most 1 per i).
+        put(unsafe { slots.get_unchecked_mut(k) }, t, hi + i as u64);
+        k += ((mask >> i) & 1) as usize;
+    }
+    k
+}
 
 /// Decodes EVT 3.0 words into events. Knows nothing about USB or files; state carries across
 /// chunk boundaries, including an odd trailing byte.
@@ -102,23 +172,28 @@ impl Evt3Decoder {
             (self.time_base, self.time) = (Some(b), b);
             words = &words[k + 1..];
         }
+        let lw = if self.width == 0 {
+            u32::MAX
+        } else {
+            self.width as u32
+        };
+        let lh = if self.height == 0 {
+            u32::MAX
+        } else {
+            self.height as u32
+        };
         let lim = Limits {
-            w: if self.width == 0 {
-                u32::MAX
-            } else {
-                self.width as u32
-            },
-            h: if self.height == 0 {
-                u32::MAX
-            } else {
-                self.height as u32
-            },
+            w: lw,
+            h: lh,
+            vw: lw.min(1 << 16),
         };
         // The whole time in one register: the offset and the loops are multiples of 2^24 µs and
         // the TIME_HIGH part a multiple of 2^12, so TIME_LOW and TIME_HIGH words replace bit
         // fields of it (a TIME_HIGH wrap adds one loop).
         let mut t = self.offset_us + self.time;
         let (mut y, mut cd_row) = (self.y as u32, self.cd_row);
+        // The row already in place for the second word of an event (see `hi_word`).
+        let mut y_hi = hi_word(0, y, 0);
         // A CD row inside the sensor: ADDR_X events of it are kept when x is inside too.
         let mut row_ok = cd_row && y < lim.h;
         let mut vec = VecState {
@@ -137,18 +212,19 @@ impl Evt3Decoder {
             let x = w & 0x7FF;
             match kind as u16 {
                 ty::ADDR_X => {
-                    spare[n].write(Event {
+                    // x | y << 16 | polarity bit (w's bit 11) << 32.
+                    put(
+                        &mut spare[n],
                         t,
-                        x: x as u16,
-                        y: y as u16,
-                        polarity: Polarity::from_bit(w & 0x800),
-                    });
+                        y_hi | x as u64 | ((w & 0x800) as u64) << 21,
+                    );
                     let keep = row_ok & (x < lim.w);
                     n += keep as usize;
                     errors += (cd_row & !keep) as u64;
                 }
                 ty::ADDR_Y => {
                     y = x;
+                    y_hi = hi_word(0, y, 0);
                     cd_row = true;
                     row_ok = x < lim.h;
                 }
@@ -169,26 +245,25 @@ impl Evt3Decoder {
                     vec.polarity = Polarity::from_bit(w & 0x800);
                 }
                 ty::VECT_12 | ty::VECT_8 => {
-                    let (mask, span) = if kind as u16 == ty::VECT_12 {
-                        (w & 0xFFF, 12u16)
-                    } else {
-                        (w & 0xFF, 8u16)
-                    };
+                    let span = if kind as u16 == ty::VECT_12 { 12 } else { 8 };
+                    let mask = w & ((1 << span) - 1);
                     let x_base = vec.x_base;
-                    if row_ok && x_base as u32 + span as u32 <= lim.w {
-                        let mut mask = mask;
-                        while mask != 0 {
-                            let i = mask.trailing_zeros() as u16;
-                            mask &= mask - 1;
-                            spare[n].write(Event {
-                                t,
-                                x: x_base.wrapping_add(i),
-                                y: y as u16,
-                                polarity: vec.polarity,
-                            });
-                            n += 1;
-                        }
-                        vec.x_base = x_base.wrapping_add(span);
+                    if row_ok && x_base as u32 + span <= lim.vw {
+                        // All 12 slots are written, whatever the mask (VECT_8 too: its bits
+                        // 8..11 are clear); the slot index moves on by each column's bit, so
+                        // there is no branch per event and no loop whose length follows the
+                        // mask. Slots past the final index are overwritten later or lie past
+                        // the batch's length.
+                        let slots: &mut [_; MAX_EVENTS_PER_WORD] = (&mut spare
+                            [n..n + MAX_EVENTS_PER_WORD])
+                            .try_into()
+                            .expect("12 slots");
+                        // A slot that is kept has x = x_base + i < x_base + span <= 2^16, so
+                        // adding i to the word never carries out of the x field.
+                        let hi = y_hi | hi_word(x_base as u32, 0, vec.polarity.bit() as u32);
+                        let k = expand(slots, t, hi, mask);
+                        n += k;
+                        vec.x_base = x_base.wrapping_add(span as u16);
                     } else {
                         n = Self::rare(w, t, y, cd_row, lim, n, spare, &mut vec, &mut out.triggers);
                     }
@@ -286,6 +361,8 @@ impl Evt3Decoder {
 struct Limits {
     w: u32,
     h: u32,
+    /// `w`, at most 2^16: vector words whose columns reach past it take the out-of-line path.
+    vw: u32,
 }
 
 /// The state the out-of-line vector path reads and moves on.
@@ -722,10 +799,12 @@ mod tests {
             words in proptest::collection::vec(proptest::prelude::any::<u16>(), 0..3000),
             chunk in 1usize..900,
             cap in 12usize..300,
-            small in proptest::prelude::any::<bool>(),
+            dims in 0usize..3,
         ) {
-            let (w, h) = if small { (640u16, 480u16) } else { (2048, 2048) };
-            let (ev, tr, errors) = reference(&words, w as u32, h as u32);
+            // 0 × 0 accepts any coordinate (vector bases run up to 2^16 and wrap).
+            let (w, h) = [(640u16, 480u16), (2048, 2048), (0, 0)][dims];
+            let any = |d: u16| if d == 0 { u32::MAX } else { d as u32 };
+            let (ev, tr, errors) = reference(&words, any(w), any(h));
             let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
             let mut d = Evt3Decoder::new(w, h);
             let mut b = EventBatch::with_capacity(CameraId::Left, cap);
