@@ -1,9 +1,10 @@
-//! GPU against CPU backend, module by module, in one run on one machine (official network sizes,
-//! random weights): `cargo run --release -p pipeline-gpu --example backend_timing -- [H W] [ROUNDS]`.
+//! GPU against CPU backend, module by module, in one run on one machine (official network sizes
+//! with random weights, or the built-in lite weights with `lite`):
+//! `cargo run --release -p pipeline-gpu --example backend_timing -- [H W] [ROUNDS] [lite]`.
 //! The timing itself is [`pipeline_gpu::bench`] (also `sdevo bench`); this prints its table
 //! for 1,000 edges. A software adapter (lavapipe) measures a CPU rasteriser, not a GPU.
 
-use pipeline::net::NetDims;
+use pipeline::net::{NetDims, StateDict};
 use pipeline_gpu::bench::{self, BenchOptions, MODULES};
 
 fn main() -> Result<(), Box<dyn std::error::Error>> {
@@ -22,7 +23,10 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         rounds: args.get(2).copied().unwrap_or(3).max(1),
         ..BenchOptions::default()
     };
-    let r = bench::run(None, NetDims::OFFICIAL, &opts)?;
+    // `lite`: the built-in weights (their sizes are taken from the file).
+    let builtin = StateDict::from_bytes(pipeline::net::BUILTIN_WEIGHTS)?;
+    let lite = std::env::args().any(|a| a == "lite");
+    let r = bench::run(lite.then_some(&builtin), NetDims::OFFICIAL, &opts)?;
     match (&r.adapter, &r.gpu_error) {
         (Some(a), _) => println!(
             "adapter: {} ({}, {}, driver {})",

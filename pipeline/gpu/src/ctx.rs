@@ -1,6 +1,7 @@
 //! The wgpu device, the compiled kernels and the small helpers every engine part uses: buffers,
 //! dispatch steps (pipeline + bind group + parameter block, all made once) and read-back.
 
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 
 use wgpu::util::DeviceExt;
@@ -86,6 +87,30 @@ pub(crate) struct Gpu {
     pipes: Vec<wgpu::ComputePipeline>,
     error: Arc<Mutex<Option<String>>>,
     pub max_binding: u64,
+    /// Bytes written to the device (buffer uploads and kernel parameters) and read back, since
+    /// the device was opened.
+    up_bytes: AtomicU64,
+    down_bytes: AtomicU64,
+}
+
+/// Bytes that crossed between host and device ([`GpuEngine::traffic`](crate::GpuEngine::traffic)).
+#[derive(Copy, Clone, Debug, Default, PartialEq, Eq)]
+pub struct Traffic {
+    /// Host → device: buffer uploads (voxel grids, edge arrays, hidden states, …) and the
+    /// 64-byte parameter blocks of the kernels whose sizes change per call.
+    pub up_bytes: u64,
+    /// Device → host: read-backs (score maps, hidden states, heads, …).
+    pub down_bytes: u64,
+}
+
+impl Traffic {
+    /// `self − earlier`, per direction.
+    pub fn since(self, earlier: Traffic) -> Traffic {
+        Traffic {
+            up_bytes: self.up_bytes - earlier.up_bytes,
+            down_bytes: self.down_bytes - earlier.down_bytes,
+        }
+    }
 }
 
 /// Waits for a future that wgpu's native backends complete without an executor (adapter and
@@ -176,6 +201,8 @@ impl Gpu {
             pipes: Vec::new(),
             error,
             max_binding,
+            up_bytes: AtomicU64::new(0),
+            down_bytes: AtomicU64::new(0),
         };
         for (k, src) in SOURCES {
             let code = format!("{}{}", shaders::HEADER, src);
@@ -291,9 +318,23 @@ impl Gpu {
 
     /// Rewrites a step's parameter block (takes effect at the next submit).
     pub(crate) fn set(&self, s: &mut Step, p: [u32; 16], wg: (u32, u32, u32)) {
-        self.queue
-            .write_buffer(&s.params, 0, bytemuck::cast_slice(&p));
+        self.upload(&s.params, 0, bytemuck::cast_slice(&p));
         s.wg = wg;
+    }
+
+    /// `queue.write_buffer`, counted in `Gpu::traffic`.
+    pub(crate) fn upload(&self, buf: &wgpu::Buffer, offset: u64, data: &[u8]) {
+        self.up_bytes
+            .fetch_add(data.len() as u64, Ordering::Relaxed);
+        self.queue.write_buffer(buf, offset, data);
+    }
+
+    /// Bytes uploaded and read back so far.
+    pub(crate) fn traffic(&self) -> Traffic {
+        Traffic {
+            up_bytes: self.up_bytes.load(Ordering::Relaxed),
+            down_bytes: self.down_bytes.load(Ordering::Relaxed),
+        }
     }
 
     /// Records `steps` as one compute pass (wgpu orders dispatches that write a buffer before
@@ -350,6 +391,7 @@ impl Gpu {
             at += bytes;
         }
         self.queue.submit([enc.finish()]);
+        self.down_bytes.fetch_add(at, Ordering::Relaxed);
         if at == 0 {
             return self.finish(self.encoder(), what);
         }

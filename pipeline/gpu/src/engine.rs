@@ -6,7 +6,7 @@ use pipeline::net::{
 };
 
 use crate::GpuError;
-use crate::ctx::{AdapterSummary, Gpu, K, Step, grid};
+use crate::ctx::{AdapterSummary, Gpu, K, Step, Traffic, grid};
 use crate::weights::{ConvW, EncoderW, LinW, LnW, NetW};
 
 /// Sizes the engine allocates for, once, at construction.
@@ -225,6 +225,10 @@ struct UpdateRes {
     kinds: Vec<Kind>,
     corr_step: Step,
     r0_step: Step,
+    /// Per edge, the row of the device's context store that is its `inp` row
+    /// ([`GpuEngine::correlate_and_update_resident`]).
+    inp_idx: wgpu::Buffer,
+    inp_step: Step,
     staging: wgpu::Buffer,
 }
 
@@ -245,6 +249,7 @@ struct HostScratch {
     start: [Vec<u32>; 2],
     group_of: [Vec<u32>; 2],
     edges: Vec<u32>,
+    inp_idx: Vec<i32>,
     heads: Vec<f32>,
 }
 
@@ -340,7 +345,7 @@ impl GpuEngine {
         let ring_l1 = gpu.buf("ring level 1", cfg.ring * l1, None)?;
         let ring_l2 = gpu.buf("ring level 2", cfg.ring * l2, None)?;
         let patches = gpu.buf("patch features", cfg.max_patches * 9 * cf, None)?;
-        let ipatch = gpu.buf("context patches", cfg.max_new_patches * ci, None)?;
+        let ipatch = gpu.buf("context patches", cfg.max_patches * ci, None)?;
         let centres = gpu.buf("centres", 2 * cfg.max_new_patches, None)?;
 
         let mut plan = Plan {
@@ -404,7 +409,7 @@ impl GpuEngine {
         let read_n = (ci * fh * fw)
             .max(cf * fh * fw + ci * fh * fw + sh * sw)
             .max(cfg.max_patches * 9 * cf)
-            .max(cfg.max_new_patches * ci);
+            .max(cfg.max_patches * ci);
         let staging = gpu.staging(read_n);
         let upd = UpdateRes::new(
             &gpu,
@@ -414,6 +419,7 @@ impl GpuEngine {
             &patches,
             &ring_l1,
             &ring_l2,
+            &ipatch,
         )?;
         gpu.check("building the engine")?;
         let mut e = GpuEngine {
@@ -517,8 +523,7 @@ impl GpuEngine {
         self.check_input(voxels, self.cfg.height, self.cfg.width)?;
         self.check_slot(slot)?;
         self.gpu
-            .queue
-            .write_buffer(&self.voxels, 0, bytemuck::cast_slice(voxels));
+            .upload(&self.voxels, 0, bytemuck::cast_slice(voxels));
         let mut enc = self.gpu.encoder();
         let extra: &[Step] = if left { &self.inet_steps } else { &[] };
         let scorer: &[Step] = if left { &self.scorer_steps } else { &[] };
@@ -603,9 +608,7 @@ impl GpuEngine {
                 len: fmap.len(),
             }));
         }
-        self.gpu
-            .queue
-            .write_buffer(&self.fmap, 0, bytemuck::cast_slice(fmap));
+        self.gpu.upload(&self.fmap, 0, bytemuck::cast_slice(fmap));
         let mut enc = self.gpu.encoder();
         self.gpu.record(&mut enc, &self.pyr_steps[slot]);
         self.gpu.finish(enc, "building a pyramid")
@@ -620,9 +623,7 @@ impl GpuEngine {
                 len: imap.len(),
             }));
         }
-        self.gpu
-            .queue
-            .write_buffer(&self.imap, 0, bytemuck::cast_slice(imap));
+        self.gpu.upload(&self.imap, 0, bytemuck::cast_slice(imap));
         Ok(())
     }
 
@@ -638,6 +639,28 @@ impl GpuEngine {
         first: usize,
         ipatch: &mut [f32],
     ) -> Result<(), GpuError> {
+        self.patchify_into(slot, centres, first, Some(ipatch))
+    }
+
+    /// [`GpuEngine::patchify`] without the read-back: the context rows stay in the device's
+    /// context store as rows `first..first + M`, where
+    /// [`GpuEngine::correlate_and_update_resident`] gathers them.
+    pub fn patchify_resident(
+        &mut self,
+        slot: usize,
+        centres: &[[f32; 2]],
+        first: usize,
+    ) -> Result<(), GpuError> {
+        self.patchify_into(slot, centres, first, None)
+    }
+
+    fn patchify_into(
+        &mut self,
+        slot: usize,
+        centres: &[[f32; 2]],
+        first: usize,
+        ipatch: Option<&mut [f32]>,
+    ) -> Result<(), GpuError> {
         self.check_slot(slot)?;
         let m = centres.len();
         let (cf, ci) = (self.dims.dim_fnet, self.dims.dim_inet);
@@ -649,10 +672,12 @@ impl GpuEngine {
                 self.cfg.max_new_patches
             )));
         }
-        if ipatch.len() != m * ci {
+        if let Some(ip) = &ipatch
+            && ip.len() != m * ci
+        {
             return Err(GpuError::Net(NetError::EdgeShape {
                 what: "ipatch",
-                len: ipatch.len(),
+                len: ip.len(),
                 edges: m,
                 per_edge: ci,
             }));
@@ -661,8 +686,7 @@ impl GpuEngine {
             return Ok(());
         }
         self.gpu
-            .queue
-            .write_buffer(&self.centres, 0, bytemuck::cast_slice(centres));
+            .upload(&self.centres, 0, bytemuck::cast_slice(centres));
         let l1 = self.fh * self.fw * cf;
         let (h, w) = (self.fh as u32, self.fw as u32);
         self.gpu.set(
@@ -682,17 +706,20 @@ impl GpuEngine {
         );
         self.gpu.set(
             &mut self.patch_i,
-            p16(&[ci as u32, h, w, 0, m as u32, 0, 0, 0, 0]),
+            p16(&[ci as u32, h, w, 0, m as u32, 0, 0, 0, (first * ci) as u32]),
             grid(m * ci, 256),
         );
         let mut enc = self.gpu.encoder();
         self.gpu.record(&mut enc, [&self.patch_g, &self.patch_i]);
-        self.gpu.finish_read(
-            enc,
-            &self.staging,
-            &mut [(&self.ipatch, 0, ipatch)],
-            "extracting patches",
-        )
+        match ipatch {
+            Some(ip) => self.gpu.finish_read(
+                enc,
+                &self.staging,
+                &mut [(&self.ipatch, first * ci, ip)],
+                "extracting patches",
+            ),
+            None => self.gpu.finish(enc, "extracting patches"),
+        }
     }
 
     /// Reads patches `first..first + n` of the device store back (`[n][3][3][dim_fnet]`, the
@@ -719,7 +746,7 @@ impl GpuEngine {
         {
             return Err(GpuError::Config("patch range past the store".into()));
         }
-        self.gpu.queue.write_buffer(
+        self.gpu.upload(
             &self.patches,
             (first * per * 4) as u64,
             bytemuck::cast_slice(patches),
@@ -737,6 +764,7 @@ impl GpuEngine {
                 &self.patches,
                 &self.ring_l1,
                 &self.ring_l2,
+                &self.ipatch,
             )?;
             self.host.reserve(e);
         }
@@ -769,11 +797,9 @@ impl GpuEngine {
             h.edges.push(ed.frame as u32);
         }
         self.gpu
-            .queue
-            .write_buffer(&self.upd.edges, 0, bytemuck::cast_slice(&h.edges));
+            .upload(&self.upd.edges, 0, bytemuck::cast_slice(&h.edges));
         self.gpu
-            .queue
-            .write_buffer(&self.upd.coords, 0, bytemuck::cast_slice(coords));
+            .upload(&self.upd.coords, 0, bytemuck::cast_slice(coords));
         let (cf, fh, fw) = (self.dims.dim_fnet as u32, self.fh as u32, self.fw as u32);
         let (s1, s2) = (fh * fw * cf, (fh / 4) * (fw / 4) * cf);
         let p = p16(&[cf, fh, fw, e as u32, s1, s2]);
@@ -850,7 +876,7 @@ impl GpuEngine {
     fn prepare_update(
         &mut self,
         net: &[f32],
-        inp: &[f32],
+        inp: Option<&[f32]>,
         edges: Edges<'_>,
         delta: &[f32],
         weight: &[f32],
@@ -871,7 +897,9 @@ impl GpuEngine {
             }
         };
         check("net", net.len(), d)?;
-        check("inp", inp.len(), d)?;
+        if let Some(inp) = inp {
+            check("inp", inp.len(), d)?;
+        }
         if let Some(c) = corr {
             check("corr", c.len(), CORR_FEATURES)?;
         }
@@ -883,11 +911,13 @@ impl GpuEngine {
             return Ok(0);
         }
         self.grow(e)?;
-        let q = &self.gpu.queue;
-        q.write_buffer(&self.upd.net, 0, bytemuck::cast_slice(net));
-        q.write_buffer(&self.upd.inp, 0, bytemuck::cast_slice(inp));
+        let q = &self.gpu;
+        q.upload(&self.upd.net, 0, bytemuck::cast_slice(net));
+        if let Some(inp) = inp {
+            q.upload(&self.upd.inp, 0, bytemuck::cast_slice(inp));
+        }
         if let Some(c) = corr {
-            q.write_buffer(&self.upd.corr, 0, bytemuck::cast_slice(c));
+            q.upload(&self.upd.corr, 0, bytemuck::cast_slice(c));
         }
         let h = &mut self.host;
         neighbors(
@@ -897,8 +927,8 @@ impl GpuEngine {
             &mut h.jx[..e],
             &mut h.order[..e],
         );
-        q.write_buffer(&self.upd.idx[0], 0, bytemuck::cast_slice(&h.ix[..e]));
-        q.write_buffer(&self.upd.idx[1], 0, bytemuck::cast_slice(&h.jx[..e]));
+        q.upload(&self.upd.idx[0], 0, bytemuck::cast_slice(&h.ix[..e]));
+        q.upload(&self.upd.idx[1], 0, bytemuck::cast_slice(&h.jx[..e]));
         let mut ngs = [0usize; 2];
         for (a, by_pair) in [(0usize, false), (1, true)] {
             let key = |i: usize| {
@@ -924,9 +954,9 @@ impl GpuEngine {
             }
             start.push(e as u32);
             ngs[a] = start.len() - 1;
-            q.write_buffer(&self.upd.order[a], 0, bytemuck::cast_slice(order));
-            q.write_buffer(&self.upd.start[a], 0, bytemuck::cast_slice(start));
-            q.write_buffer(
+            q.upload(&self.upd.order[a], 0, bytemuck::cast_slice(order));
+            q.upload(&self.upd.start[a], 0, bytemuck::cast_slice(start));
+            q.upload(
                 &self.upd.group_of[a],
                 0,
                 bytemuck::cast_slice(&h.group_of[a][..e]),
@@ -951,11 +981,15 @@ impl GpuEngine {
         delta: &mut [f32],
         weight: &mut [f32],
         with_corr: bool,
+        gather_inp: bool,
     ) -> Result<(), GpuError> {
         let mut enc = self.gpu.encoder();
         let first = with_corr.then_some(&self.upd.corr_step);
-        self.gpu
-            .record(&mut enc, first.into_iter().chain(&self.upd.steps));
+        let inp = gather_inp.then_some(&self.upd.inp_step);
+        self.gpu.record(
+            &mut enc,
+            first.into_iter().chain(inp).chain(&self.upd.steps),
+        );
         let heads = &mut self.host.heads[..4 * e];
         self.gpu.finish_read(
             enc,
@@ -988,11 +1022,11 @@ impl GpuEngine {
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), GpuError> {
-        let e = self.prepare_update(net, inp, edges, delta, weight, Some(corr))?;
+        let e = self.prepare_update(net, Some(inp), edges, delta, weight, Some(corr))?;
         if e == 0 {
             return Ok(());
         }
-        self.finish_update(e, net, delta, weight, false)
+        self.finish_update(e, net, delta, weight, false, false)
     }
 
     /// Correlation and update in one submission: the correlation of `corr_edges` at `coords`
@@ -1017,12 +1051,59 @@ impl GpuEngine {
                 per_edge: 1,
             }));
         }
-        let e = self.prepare_update(net, inp, edges, delta, weight, None)?;
+        let e = self.prepare_update(net, Some(inp), edges, delta, weight, None)?;
         if e == 0 {
             return Ok(());
         }
         self.upload_corr_edges(corr_edges, coords)?;
-        self.finish_update(e, net, delta, weight, true)
+        self.finish_update(e, net, delta, weight, true, false)
+    }
+
+    /// [`GpuEngine::correlate_and_update`] with the context rows taken from the device's context
+    /// store ([`GpuEngine::patchify_resident`]): row `corr_edges[e].patch` is edge `e`'s `inp`,
+    /// so only the hidden state, the edge arrays and the coordinates go up.
+    #[allow(clippy::too_many_arguments)]
+    pub fn correlate_and_update_resident(
+        &mut self,
+        net: &mut [f32],
+        corr_edges: &[CorrEdge],
+        coords: &[f32],
+        edges: Edges<'_>,
+        delta: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), GpuError> {
+        if corr_edges.len() != edges.len() {
+            return Err(GpuError::Net(NetError::EdgeShape {
+                what: "corr_edges",
+                len: corr_edges.len(),
+                edges: edges.len(),
+                per_edge: 1,
+            }));
+        }
+        let e = self.prepare_update(net, None, edges, delta, weight, None)?;
+        if e == 0 {
+            return Ok(());
+        }
+        // upload_corr_edges checks every patch index against the store.
+        self.upload_corr_edges(corr_edges, coords)?;
+        let h = &mut self.host;
+        h.inp_idx.clear();
+        h.inp_idx.extend(corr_edges.iter().map(|c| c.patch as i32));
+        self.gpu
+            .upload(&self.upd.inp_idx, 0, bytemuck::cast_slice(&h.inp_idx));
+        let d = self.dims.dim_inet;
+        self.gpu.set(
+            &mut self.upd.inp_step,
+            p16(&[e as u32, d as u32]),
+            grid(e * d, 256),
+        );
+        self.finish_update(e, net, delta, weight, true, true)
+    }
+
+    /// Bytes uploaded to and read back from the device since it was opened (take differences
+    /// around a call or a frame).
+    pub fn traffic(&self) -> Traffic {
+        self.gpu.traffic()
     }
 }
 
@@ -1037,6 +1118,7 @@ impl HostScratch {
             self.start[a].reserve(e + 1);
         }
         self.edges.reserve(2 * e);
+        self.inp_idx.reserve(e);
         self.heads.resize(4 * e, 0.0);
     }
 }
@@ -1134,6 +1216,7 @@ impl UpdateRes {
         patches: &wgpu::Buffer,
         l1: &wgpu::Buffer,
         l2: &wgpu::Buffer,
+        context: &wgpu::Buffer,
     ) -> Result<UpdateRes, GpuError> {
         let d = dims.dim_inet;
         let f = |n: usize, l: &str| gpu.buf(l, n, None);
@@ -1153,6 +1236,7 @@ impl UpdateRes {
         let edges = f(2 * e, "edges")?;
         let coords = f(18 * e, "coords")?;
         let r0 = f(9 * e, "r0")?;
+        let inp_idx = f(e, "context rows")?;
         let u = &w.update;
         let z = [0u32; 16];
         let s = |k: K, bufs: &[&wgpu::Buffer]| gpu.step(k, z, bufs, (0, 0, 0));
@@ -1189,6 +1273,7 @@ impl UpdateRes {
         debug_assert_eq!(steps.len(), kinds.len());
         let corr_step = s(K::Corr, &[patches, l1, l2, &edges, &coords, &corr]);
         let r0_step = s(K::CorrR0, &[patches, l1, &edges, &coords, &r0]);
+        let inp_step = s(K::Gather, &[context, &inp_idx, &inp]);
         let staging = gpu.staging(e * (d + 4).max(CORR_FEATURES));
         Ok(UpdateRes {
             max_edges: e,
@@ -1208,6 +1293,8 @@ impl UpdateRes {
             kinds,
             corr_step,
             r0_step,
+            inp_idx,
+            inp_step,
             staging,
         })
     }

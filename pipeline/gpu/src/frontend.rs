@@ -1,14 +1,17 @@
 //! [`GpuFrontEnd`]: the tracker's [`FrontEnd`] on the GPU engine. Left and right pyramids of
 //! every feature slot and every slot's matching patches live on the device; per frame the voxel
 //! grids go up and the score map comes down (patch selection runs on the CPU, as in
-//! [`DevoFrontEnd`](pipeline::track::DevoFrontEnd)), the context vectors of the new patches come
-//! down once, and per update call the edge arrays, hidden states and context rows go up and the
-//! hidden states and heads come down.
+//! [`DevoFrontEnd`](pipeline::track::DevoFrontEnd)) and the centres of the new patches go up.
+//! The context vectors of every patch stay in a device store (the update gathers its `inp` rows
+//! there); per update call the edge arrays, coordinates and hidden states go up and the hidden
+//! states and heads come down. The hidden states cross because the tracker owns them (it
+//! reorders, adds and drops edges between calls; [`FrontEnd::update`] takes them as a slice).
+//! [`GpuFrontEnd::traffic`] counts the bytes.
 
 use pipeline::net::{CorrEdge, DevoNet, Edges, PatchSelector, SplitMix64, StateDict};
 use pipeline::track::{EdgeRef, FeatureGrid, FrontEnd, FrontEndError, PatchRef};
 
-use crate::{GpuConfig, GpuEngine, GpuError};
+use crate::{GpuConfig, GpuEngine, GpuError, Traffic};
 
 impl From<GpuError> for FrontEndError {
     fn from(e: GpuError) -> FrontEndError {
@@ -33,7 +36,9 @@ pub struct GpuFrontEnd {
     slots: usize,
     grid: FeatureGrid,
     scores: Vec<f32>,
-    /// `[slots·M][dim]` context vectors.
+    /// Context vectors on the host (`[slots·M][dim]`), only when
+    /// [`GpuFrontEnd::set_resident_context`] turned the device store off.
+    host_context: bool,
     imap: Vec<f32>,
     inp: Vec<f32>,
     cedges: Vec<CorrEdge>,
@@ -68,6 +73,7 @@ impl GpuFrontEnd {
                 hidden_dim: dim,
             },
             scores: Vec::new(),
+            host_context: false,
             imap: Vec::new(),
             inp: Vec::new(),
             cedges: Vec::new(),
@@ -78,6 +84,21 @@ impl GpuFrontEnd {
             bm_out: Vec::new(),
             delta_scratch: Vec::new(),
         })
+    }
+
+    /// `false` (before [`FrontEnd::prepare`]): the context vectors of new patches come down to
+    /// the host and each update uploads its edges' rows, as before the device store; the results
+    /// are the same (the comparison and the traffic measurement use it). Default `true`.
+    pub fn set_resident_context(&mut self, resident: bool) {
+        self.host_context = !resident;
+    }
+
+    /// Bytes uploaded to and read back from the device so far (zero before
+    /// [`FrontEnd::prepare`]).
+    pub fn traffic(&self) -> Traffic {
+        self.engine
+            .as_ref()
+            .map_or(Traffic::default(), GpuEngine::traffic)
     }
 
     /// The engine, once [`FrontEnd::prepare`] has opened it.
@@ -102,7 +123,8 @@ impl GpuFrontEnd {
         Ok(s)
     }
 
-    /// Gathers `inp` rows for the edges in `cedges` and runs correlation + update on the device.
+    /// Runs correlation + update on the device for the edges in `cedges` (their `inp` rows
+    /// gathered on the device, or on the host with the store off).
     fn run(
         &mut self,
         coords: &[f32],
@@ -110,6 +132,26 @@ impl GpuFrontEnd {
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
+        let edges = Edges {
+            ii: &self.ii,
+            jj: &self.jj,
+            kk: &self.kk,
+        };
+        if !self.host_context {
+            let engine = self
+                .engine
+                .as_mut()
+                .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
+            engine.correlate_and_update_resident(
+                hidden,
+                &self.cedges,
+                coords,
+                edges,
+                delta,
+                weight,
+            )?;
+            return Ok(());
+        }
         let e = self.cedges.len();
         let d = self.grid.hidden_dim;
         if self.inp.len() < e * d {
@@ -133,11 +175,7 @@ impl GpuFrontEnd {
             &self.inp[..e * d],
             &self.cedges,
             coords,
-            Edges {
-                ii: &self.ii,
-                jj: &self.jj,
-                kk: &self.kk,
-            },
+            edges,
             delta,
             weight,
         )?;
@@ -171,7 +209,11 @@ impl FrontEnd for GpuFrontEnd {
         };
         self.m = patches_per_frame;
         self.slots = slots;
-        self.imap = vec![0.0; slots * patches_per_frame * d];
+        self.imap = if self.host_context {
+            vec![0.0; slots * patches_per_frame * d]
+        } else {
+            Vec::new()
+        };
         self.engine = Some(engine);
         Ok(self.grid)
     }
@@ -202,12 +244,16 @@ impl FrontEnd for GpuFrontEnd {
             .engine
             .as_mut()
             .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
-        engine.patchify(
-            s,
-            &centres[..m],
-            s * m,
-            &mut self.imap[s * m * d..(s + 1) * m * d],
-        )?;
+        if self.host_context {
+            engine.patchify(
+                s,
+                &centres[..m],
+                s * m,
+                &mut self.imap[s * m * d..(s + 1) * m * d],
+            )?;
+        } else {
+            engine.patchify_resident(s, &centres[..m], s * m)?;
+        }
         Ok(())
     }
 

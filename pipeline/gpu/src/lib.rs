@@ -20,7 +20,7 @@ mod frontend;
 mod shaders;
 mod weights;
 
-pub use ctx::{AdapterSummary, probe_adapter};
+pub use ctx::{AdapterSummary, Traffic, probe_adapter};
 pub use engine::{GpuConfig, GpuEngine};
 pub use frontend::GpuFrontEnd;
 

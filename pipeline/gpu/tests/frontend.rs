@@ -112,3 +112,102 @@ fn gpu_front_end_matches_the_cpu_front_end() {
     // Bad slots are errors, not panics.
     assert!(gpu.encode_right(7, &v1).is_err());
 }
+
+/// The device's context store against the host copy it replaced: the same calls give the same
+/// bits, and the bytes saved are exactly the context rows (down once per left frame, up once
+/// per update call) less the store's row indices.
+#[test]
+fn resident_context_gives_the_same_bits_and_crosses_fewer_bytes() {
+    let bytes = data("small_checkpoint.pth");
+    let sd = StateDict::from_bytes(&bytes).unwrap();
+    let (w, h, m, slots) = (96, 64, 16, 2);
+    let mut fronts = Vec::new();
+    for resident in [true, false] {
+        let mut f = GpuFrontEnd::new(sd.clone(), 42, 64).unwrap();
+        f.set_resident_context(resident);
+        match f.prepare(w, h, m, slots) {
+            Ok(_) => fronts.push(f),
+            Err(e) if e.to_string().contains("no GPU adapter") => {
+                eprintln!(
+                    "no Vulkan/Metal/DX12 adapter on this machine, context store test skipped: {e}"
+                );
+                return;
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    let d = fronts[0].engine().unwrap().dims().dim_inet;
+    let io = net_fixtures::io("small_io.safetensors");
+    let v0: &Tensor = &io["voxels"];
+    let v1: Vec<f32> = v0.data.iter().rev().map(|x| 0.8 * x).collect();
+    let mut outs = Vec::new();
+    let mut traffic = Vec::new();
+    for f in &mut fronts {
+        let t0 = f.traffic();
+        let mut centres = [vec![[0.0f32; 2]; m], vec![[0.0f32; 2]; m]];
+        for (s, v) in [&v0.data, &v1].into_iter().enumerate() {
+            f.encode_left(s as u32, 0, v, &mut centres[s]).unwrap();
+            f.encode_right(s as u32, v).unwrap();
+        }
+        let t_enc = f.traffic();
+        // Every patch of both slots into the other slot: 2·M edges.
+        let mut edges = Vec::new();
+        let mut coords = Vec::new();
+        for (src, tgt) in [(0u32, 1u32), (1, 0)] {
+            for (p, &[x, y]) in centres[src as usize].iter().enumerate() {
+                edges.push(EdgeRef {
+                    source_slot: src,
+                    patch: p as u32,
+                    target_slot: tgt,
+                    ii: src as i64,
+                    jj: tgt as i64,
+                });
+                for axis in 0..2 {
+                    for k in 0..9 {
+                        let off = if axis == 0 {
+                            (k % 3) as f32 - 0.8
+                        } else {
+                            (k / 3) as f32 - 1.1
+                        };
+                        coords.push(if axis == 0 { x + off } else { y + off });
+                    }
+                }
+            }
+        }
+        let e = edges.len();
+        let (mut hid, mut delta, mut weight) =
+            (vec![0.0; e * d], vec![0.0; 2 * e], vec![0.0; 2 * e]);
+        for _ in 0..3 {
+            f.update(&edges, &coords, &mut hid, &mut delta, &mut weight)
+                .unwrap();
+        }
+        let t_upd = f.traffic();
+        outs.push((centres, hid, delta, weight));
+        traffic.push((t_enc.since(t0), t_upd.since(t_enc), e));
+    }
+    assert_eq!(outs[0].0, outs[1].0, "the same patches");
+    assert_eq!(outs[0].1, outs[1].1, "hidden states, bit for bit");
+    assert_eq!(outs[0].2, outs[1].2, "deltas, bit for bit");
+    assert_eq!(outs[0].3, outs[1].3, "weights, bit for bit");
+    let ((enc_r, upd_r, e), (enc_h, upd_h, _)) = (traffic[0], traffic[1]);
+    // Encoding: the host copy reads each left frame's M context rows back.
+    assert_eq!(enc_r.up_bytes, enc_h.up_bytes, "{enc_r:?} {enc_h:?}");
+    assert_eq!(enc_h.down_bytes - enc_r.down_bytes, (2 * m * d * 4) as u64);
+    // Update: the host copy uploads E context rows per call; the store takes E row indices and
+    // one parameter block for its gather.
+    assert_eq!(upd_r.down_bytes, upd_h.down_bytes);
+    assert_eq!(
+        upd_h.up_bytes + 3 * (e * 4 + 64) as u64 - upd_r.up_bytes,
+        (3 * e * d * 4) as u64,
+        "{upd_r:?} {upd_h:?}"
+    );
+    eprintln!(
+        "small network (dim_inet {d}), {e} edges, 3 updates: up {} → {} bytes, down {} → {} bytes; 2 left frames: down {} → {} bytes",
+        upd_h.up_bytes,
+        upd_r.up_bytes,
+        upd_h.down_bytes,
+        upd_r.down_bytes,
+        enc_h.down_bytes,
+        enc_r.down_bytes
+    );
+}
