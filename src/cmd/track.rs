@@ -358,7 +358,22 @@ struct Context_<'a> {
     net_line: String,
 }
 
-fn track_with<F: FrontEnd>(
+/// Host ↔ device bytes of a front end (the GPU's; none for the CPU), for the summary line.
+trait Transfers {
+    fn transfers(&self) -> Option<pipeline_gpu::Traffic> {
+        None
+    }
+}
+
+impl Transfers for DevoFrontEnd {}
+
+impl Transfers for pipeline_gpu::GpuFrontEnd {
+    fn transfers(&self) -> Option<pipeline_gpu::Traffic> {
+        Some(self.traffic())
+    }
+}
+
+fn track_with<F: FrontEnd + Transfers>(
     any: &mut AnySource,
     mut tracker: Tracker<F>,
     mut builder: FrameBuilder,
@@ -504,6 +519,17 @@ fn track_with<F: FrontEnd>(
     let sync_stats = rx.sync_stats();
     rx.shutdown();
     let _ = source.stop();
+    if let Some(t) = tracker.front_end().transfers()
+        && !quiet
+    {
+        let n = tracker.frames().max(1) as f64;
+        eprintln!(
+            "GPU transfers: {:.1} KB up, {:.1} KB down per frame ({} frames)",
+            t.up_bytes as f64 / n / 1e3,
+            t.down_bytes as f64 / n / 1e3,
+            tracker.frames()
+        );
+    }
     let trajectory: Vec<StampedPose> = tracker
         .finish()
         .iter()
