@@ -21,11 +21,12 @@ import bench_torch as bt  # noqa: E402
 ROOT = os.path.join(os.path.dirname(__file__), "..")
 GFLOP = {  # 2 × MAC (network.md §10)
     "fnet_640x480": 2 * 6.107136, "inet_640x480": 2 * 6.4217088, "scorer_640x480": 2 * 1.929,
-    "update_1000_edges": None, "corr_1000_edges": 2 * 0.147456, "gemm_1024": 2 * 1024 ** 3 / 1e9,
+    "update_1000_edges": None, "update_1000_edges_dense": None, "corr_1000_edges": 2 * 0.147456, "gemm_1024": 2 * 1024 ** 3 / 1e9,
 }
 LABELS = {
     "fnet_640x480": "fnet 640×480", "inet_640x480": "inet 640×480", "scorer_640x480": "scorer 640×480",
-    "update_1000_edges": "update, 1,000 edges", "corr_1000_edges": "correlation, 1,000 edges",
+    "update_1000_edges": "update, 1,000 edges",
+    "update_1000_edges_dense": "update, 1,000 edges (dense graph)", "corr_1000_edges": "correlation, 1,000 edges",
 }
 
 
@@ -51,7 +52,8 @@ def main():
     mode = "single" if a.threads == 1 else "all"
     subprocess.run(["cargo", "build", "--release", "-q", "-p", "pipeline", "--example", "net_timing"],
                    cwd=ROOT, check=True)
-    exe = os.path.join(ROOT, "target", "release", "examples", "net_timing")
+    target = os.environ.get("CARGO_TARGET_DIR", os.path.join(ROOT, "target"))
+    exe = os.path.join(target, "release", "examples", "net_timing")
     best_t, best_r = {}, {}
     for _ in range(a.rounds):
         t = torch_pass(1)
@@ -63,6 +65,7 @@ def main():
     # Per-edge MACs of network.md §10.2 (2.69952 M) × 1,000 edges; the per-group SoftAgg `h`
     # layers are left out, so this slightly understates the work.
     GFLOP["update_1000_edges"] = 2 * 2.69952
+    GFLOP["update_1000_edges_dense"] = 2 * 2.69952
     peak_r = GFLOP["gemm_1024"] / best_r["gemm_1024"]
     peak_t = GFLOP["gemm_1024"] / best_t["gemm_1024"]
     print(f"{a.rounds} alternating rounds, {a.threads} thread(s), torch {torch.__version__}; "

@@ -96,6 +96,12 @@ def graph(e):
     return torch.tensor(ii), torch.tensor(jj), torch.tensor(kk)
 
 
+def graph_dense(e):
+    """100 patches (10 source frames x 10) each seen in all 10 target frames (e = 1,000)."""
+    p = torch.arange(e) // 10
+    return p // 10, torch.arange(e) % 10, p
+
+
 def check():
     """The vectorised versions timed here agree with devo_ref's plain ones."""
     from devo_ref.model import correlation, group_ids
@@ -150,6 +156,13 @@ def main():
         net, inp, corr = torch.randn(E, 384), torch.randn(E, 384), torch.randn(E, 882)
         res["update_1000_edges"] = timeit(
             lambda: update_vectorised(m.update, net, inp, corr, ii, jj, kk, ix, jx, gk, nk, gij, nij), a.reps)
+        di, dj, dk = graph_dense(E)
+        dix, djx = neighbors(dk, dj)
+        _, dgk = torch.unique(dk, return_inverse=True)
+        _, dgij = torch.unique(di * 12345 + dj, return_inverse=True)
+        dnk, dnij = int(dgk.max()) + 1, int(dgij.max()) + 1
+        res["update_1000_edges_dense"] = timeit(
+            lambda: update_vectorised(m.update, net, inp, corr, di, dj, dk, dix, djx, dgk, dnk, dgij, dnij), a.reps)
         fm = torch.randn(10, 128, 120, 160)
         p2 = F.avg_pool2d(fm, 4, 4)
         gmap = torch.randn(960, 128, 3, 3)

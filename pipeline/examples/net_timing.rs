@@ -74,26 +74,36 @@ fn main() {
     let mut hidden = net0.clone();
     let (mut delta, mut weight) = (vec![0.0; 2 * e], vec![0.0; 2 * e]);
     let mut us = UpdateScratch::new(e, d, threads);
-    let update = best(reps, || {
-        hidden.copy_from_slice(&net0);
-        net.update()
-            .forward(
-                &mut hidden,
-                &inp,
-                &corr_in,
-                Edges {
-                    ii: &ii,
-                    jj: &jj,
-                    kk: &kk,
-                },
-                UpdateOut {
-                    delta: &mut delta,
-                    weight: &mut weight,
-                },
-                &mut us,
-            )
-            .unwrap()
-    });
+    let mut run_update = |ii: &[i64], jj: &[i64], kk: &[i64]| {
+        best(reps, || {
+            hidden.copy_from_slice(&net0);
+            net.update()
+                .forward(
+                    &mut hidden,
+                    &inp,
+                    &corr_in,
+                    Edges { ii, jj, kk },
+                    UpdateOut {
+                        delta: &mut delta,
+                        weight: &mut weight,
+                    },
+                    &mut us,
+                )
+                .unwrap()
+        })
+    };
+    let update = run_update(&ii, &jj, &kk);
+    // A denser graph: 100 patches (10 source frames × 10) each seen in all 10 target frames, so
+    // almost every edge has temporal neighbours and the SoftAgg groups have 10 edges each.
+    let (mut di, mut dj, mut dk) = (Vec::new(), Vec::new(), Vec::new());
+    for p in 0..100i64 {
+        for t in 0..10i64 {
+            di.push(p / 10);
+            dj.push(t);
+            dk.push(p);
+        }
+    }
+    let update_dense = run_update(&di, &dj, &dk);
 
     let (c, fh, fw) = (128, h / 4, w / 4);
     let pyrs: Vec<CorrPyramid> = (0..10)
@@ -146,6 +156,6 @@ fn main() {
     });
     println!(
         "{{\"fnet_640x480\": {fnet}, \"inet_640x480\": {inet}, \"scorer_640x480\": {scorer}, \
-         \"update_1000_edges\": {update}, \"corr_1000_edges\": {corr}, \"gemm_1024\": {gemm}}}"
+         \"update_1000_edges\": {update}, \"update_1000_edges_dense\": {update_dense}, \"corr_1000_edges\": {corr}, \"gemm_1024\": {gemm}}}"
     );
 }

@@ -1,5 +1,6 @@
 //! Branch-free `exp` that vectorises (Cephes `expf` polynomial, ≤ 2 ulp on the clamped range),
-//! applied over slices with an AVX2/FMA build picked at run time.
+//! inlined into the row kernels of `rowops`, which are built for AVX2/FMA too and picked at run
+//! time; and the run-time pick of those vector kernels.
 
 const LOG2E: f32 = std::f32::consts::LOG2_E;
 // ln 2 split in a short high part and a correction (Cody–Waite), as in Cephes expf.
@@ -7,7 +8,7 @@ const LN2_HI: f32 = 0.693_359_4;
 const LN2_LO: f32 = -2.121_944_4e-4;
 
 #[inline(always)]
-fn exp1(x: f32) -> f32 {
+pub(crate) fn exp1(x: f32) -> f32 {
     // Above 88 the 2ⁿ scale would need n = 128 (not a normal exponent); below −87.3 the result
     // would be subnormal: clamp both (e⁸⁸ ≈ 1.65e38, e^−87.3 ≈ 1.1e−38).
     let x = x.clamp(-87.3, 88.0);
@@ -21,17 +22,6 @@ fn exp1(x: f32) -> f32 {
     p = p.mul_add(r, 0.5); // Cephes: 5.0000001201e-1, which rounds to 0.5 in f32
     let y = p.mul_add(r * r, r) + 1.0;
     y * f32::from_bits(((n as i32 + 127) as u32) << 23)
-}
-
-#[inline(always)]
-fn exp_generic(xs: &mut [f32]) {
-    xs.iter_mut().for_each(|x| *x = exp1(*x));
-}
-
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn exp_avx2(xs: &mut [f32]) {
-    exp_generic(xs)
 }
 
 /// The widest vector kernels the network may use: what the CPU offers, capped by the
@@ -75,16 +65,6 @@ pub(crate) fn simd() -> Simd {
     })
 }
 
-/// `x ← eˣ` over a slice.
-pub(crate) fn exp_inplace(xs: &mut [f32]) {
-    #[cfg(target_arch = "x86_64")]
-    if simd() >= Simd::Avx2 {
-        // SAFETY: AVX2 and FMA are present (`simd` checks the CPU).
-        return unsafe { exp_avx2(xs) };
-    }
-    exp_generic(xs)
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -94,14 +74,14 @@ mod tests {
         let mut worst = 0.0f64;
         let mut xs: Vec<f32> = (-8000..8000).map(|i| i as f32 * 0.01).collect();
         let orig = xs.clone();
-        exp_inplace(&mut xs);
+        xs.iter_mut().for_each(|x| *x = exp1(*x));
         for (&x, &y) in orig.iter().zip(&xs) {
             let r = (x as f64).exp();
             worst = worst.max(((y as f64 - r) / r).abs());
         }
         assert!(worst < 3e-7, "worst relative error {worst:e}");
         let mut e = [-1000.0f32, 1000.0];
-        exp_inplace(&mut e);
+        e.iter_mut().for_each(|x| *x = exp1(*x));
         assert!(e[0] >= 0.0 && e[0] < 1e-37 && e[1].is_finite() && e[1] > 1e38);
     }
 }

@@ -50,7 +50,18 @@ pub(crate) fn gemm_rm(
     matmul(d, Accum::Replace, a, b, 1.0f32, threads.par());
 }
 
-/// `y[e][out] = x[e][in] · wᵀ` with `w` a PyTorch Linear weight `[out][in]` (row-major).
+/// Rows below which one thread does a `linear_gemm` half alone: at a few hundred rows faer's
+/// sequential kernel is at its peak, and a split costs a fork-join.
+const MIN_SPLIT_ROWS: usize = 128;
+
+/// `y[e][out] = x[e][in] · wᵀ` with `w` a PyTorch Linear weight `[out][in]` (row-major); with
+/// `accumulate` the product is added to `y` instead.
+///
+/// With [`Threads::All`] the rows are split in halves, recursively, one half per share of the
+/// threads, and every leaf runs faer's sequential kernel: the shapes of the update operator
+/// (~1,000 × 384 · 384 × 384) are too small for faer's own parallel split to pay off, while a
+/// row block of a few hundred rows runs at the single-core peak.
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn linear_gemm(
     y: &mut [f32],
     x: &[f32],
@@ -58,15 +69,58 @@ pub(crate) fn linear_gemm(
     rows: usize,
     d_in: usize,
     d_out: usize,
+    accumulate: bool,
     threads: Threads,
 ) {
     if rows == 0 {
         return;
     }
-    let x = MatRef::from_row_major_slice(&x[..rows * d_in], rows, d_in);
-    let wt = MatRef::from_row_major_slice(&w[..d_out * d_in], d_out, d_in).transpose();
-    let d = MatMut::from_row_major_slice_mut(&mut y[..rows * d_out], rows, d_out);
-    matmul(d, Accum::Replace, x, wt, 1.0f32, threads.par());
+    linear_split(
+        &mut y[..rows * d_out],
+        &x[..rows * d_in],
+        &w[..d_out * d_in],
+        rows,
+        d_in,
+        d_out,
+        accumulate,
+        threads.par(),
+    );
+}
+
+#[allow(clippy::too_many_arguments)]
+fn linear_split(
+    y: &mut [f32],
+    x: &[f32],
+    w: &[f32],
+    rows: usize,
+    d_in: usize,
+    d_out: usize,
+    accumulate: bool,
+    par: Par,
+) {
+    let parts = par.degree();
+    if parts > 1 && rows >= 2 * MIN_SPLIT_ROWS {
+        // Halves of whole 16-row blocks; `join_raw` (faer's own fork-join, the one its parallel
+        // kernels use) gives each half its share of the threads.
+        let top = (rows / 2).div_ceil(16) * 16;
+        let (y0, y1) = y.split_at_mut(top * d_out);
+        let (x0, x1) = x.split_at(top * d_in);
+        faer::utils::thread::join_raw(
+            |p| linear_split(y0, x0, w, top, d_in, d_out, accumulate, p),
+            |p| linear_split(y1, x1, w, rows - top, d_in, d_out, accumulate, p),
+            par,
+        );
+        return;
+    }
+    let x = MatRef::from_row_major_slice(x, rows, d_in);
+    let wt = MatRef::from_row_major_slice(w, d_out, d_in).transpose();
+    let d = MatMut::from_row_major_slice_mut(y, rows, d_out);
+    let acc = if accumulate {
+        Accum::Add
+    } else {
+        Accum::Replace
+    };
+    matmul(d, acc, x, wt, 1.0f32, Par::Seq);
 }
 
 #[cfg(test)]
@@ -86,13 +140,22 @@ mod tests {
                 assert!((d[i * 10 + j] - r).abs() < 1e-5);
             }
         }
-        let mut y = vec![0.0; m * 3];
+        // linear_gemm, sequential and split over the threads (600 rows: split once on two
+        // threads), replacing and accumulating.
+        let (m, k) = (600, 7);
+        let a: Vec<f32> = (0..m * k).map(|i| (i as f32 * 0.37).sin()).collect();
         let w: Vec<f32> = (0..3 * k).map(|i| i as f32 * 0.1).collect();
-        linear_gemm(&mut y, &a, &w, m, k, 3, Threads::Single);
-        for i in 0..m {
-            for o in 0..3 {
-                let r: f32 = (0..k).map(|p| a[i * k + p] * w[o * k + p]).sum();
-                assert!((y[i * 3 + o] - r).abs() < 1e-5);
+        for th in [Threads::Single, Threads::All] {
+            let mut y = vec![1.0; m * 3];
+            linear_gemm(&mut y, &a, &w, m, k, 3, false, th);
+            let mut z = vec![1.0; m * 3];
+            linear_gemm(&mut z, &a, &w, m, k, 3, true, th);
+            for i in 0..m {
+                for o in 0..3 {
+                    let r: f32 = (0..k).map(|p| a[i * k + p] * w[o * k + p]).sum();
+                    assert!((y[i * 3 + o] - r).abs() < 1e-5);
+                    assert!((z[i * 3 + o] - 1.0 - r).abs() < 1e-5);
+                }
             }
         }
     }

@@ -13,6 +13,7 @@ mod fastmath;
 mod gemm;
 mod model;
 mod pth;
+mod rowops;
 mod select;
 mod tensors;
 mod update;

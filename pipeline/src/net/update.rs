@@ -1,8 +1,8 @@
 //! The update operator (spec/network.md §7) as batched GEMMs over all edges of one call.
 
-use super::fastmath::exp_inplace;
 use super::gemm::{Threads, linear_gemm};
 use super::model::Take;
+use super::rowops;
 use super::{NetError, WeightsError};
 
 /// LayerNorm epsilon of every LayerNorm in the update operator (network.md §7).
@@ -47,18 +47,27 @@ impl Linear {
         }
     }
 
+    /// `y = x·Wᵀ` (no bias) over `rows` rows, or `y += x·Wᵀ` with `accumulate`.
+    fn gemm(&self, x: &[f32], rows: usize, y: &mut [f32], accumulate: bool, th: Threads) {
+        linear_gemm(y, x, &self.w, rows, self.d_in, self.d_out, accumulate, th);
+    }
+
     /// `y = x·Wᵀ + b` (optionally ReLU) over `rows` rows.
     fn apply(&self, x: &[f32], rows: usize, y: &mut [f32], relu: bool, th: Threads) {
-        linear_gemm(y, x, &self.w, rows, self.d_in, self.d_out, th);
-        for row in y[..rows * self.d_out].chunks_exact_mut(self.d_out) {
-            if relu {
-                row.iter_mut()
-                    .zip(&self.b)
-                    .for_each(|(v, b)| *v = (*v + b).max(0.0));
-            } else {
-                row.iter_mut().zip(&self.b).for_each(|(v, b)| *v += b);
-            }
-        }
+        self.gemm(x, rows, y, false, th);
+        rowops::bias_act(&mut y[..rows * self.d_out], &self.b, relu);
+    }
+
+    /// `W·x + b` for one input vector, accumulated in f64.
+    fn apply_one(&self, x: &[f32]) -> Vec<f32> {
+        self.w
+            .chunks_exact(self.d_in)
+            .zip(&self.b)
+            .map(|(w, &b)| {
+                let s: f64 = w.iter().zip(x).map(|(&w, &x)| w as f64 * x as f64).sum();
+                (s + b as f64) as f32
+            })
+            .collect()
     }
 }
 
@@ -77,18 +86,11 @@ impl LayerNorm {
         })
     }
 
-    /// In place over rows of `x`; `relu` applies a ReLU after the affine. Two-pass (mean, then
-    /// the variance of the centred row) in f32, which is what PyTorch's CPU kernel amounts to.
-    fn apply(&self, x: &mut [f32], d: usize, relu: bool) {
-        for row in x.chunks_exact_mut(d) {
-            let mean = row.iter().sum::<f32>() / d as f32;
-            let var = row.iter().map(|&v| (v - mean) * (v - mean)).sum::<f32>() / d as f32;
-            let r = 1.0 / (var + LN_EPS).sqrt();
-            for ((v, w), b) in row.iter_mut().zip(&self.w).zip(&self.b) {
-                let y = (*v - mean) * r * w + b;
-                *v = if relu { y.max(0.0) } else { y };
-            }
-        }
+    /// In place over rows of `x` (after adding `pre_bias` to each row, when not empty); `relu`
+    /// applies a ReLU after the affine. Two-pass (mean, then the variance of the centred row) in
+    /// f32, which is what PyTorch's CPU kernel amounts to.
+    fn apply(&self, x: &mut [f32], d: usize, pre_bias: &[f32], relu: bool) {
+        rowops::layer_norm(x, d, pre_bias, &self.w, &self.b, LN_EPS, relu);
     }
 }
 
@@ -118,6 +120,9 @@ pub struct UpdateWeights {
     norm: LayerNorm,
     c1: [Linear; 2],
     c2: [Linear; 2],
+    /// `c1(0)` and `c2(0)`: the neighbour MLPs' output on a masked (zeroed) input row, which is
+    /// what every edge without a temporal neighbour gets.
+    c_zero: [Vec<f32>; 2],
     agg_kk: SoftAgg,
     agg_ij: SoftAgg,
     gru_ln: [LayerNorm; 2],
@@ -270,6 +275,19 @@ impl UpdateWeights {
                 res2: lin(t, &format!("{k}.res.2"), dim, dim)?,
             })
         };
+        let c1 = [
+            lin(t, "update.c1.0", dim, dim)?,
+            lin(t, "update.c1.2", dim, dim)?,
+        ];
+        let c2 = [
+            lin(t, "update.c2.0", dim, dim)?,
+            lin(t, "update.c2.2", dim, dim)?,
+        ];
+        let zero_out = |m: &[Linear; 2]| {
+            let h: Vec<f32> = m[0].b.iter().map(|&b| b.max(0.0)).collect();
+            m[1].apply_one(&h)
+        };
+        let c_zero = [zero_out(&c1), zero_out(&c2)];
         Ok(UpdateWeights {
             dim,
             corr_dim,
@@ -278,14 +296,9 @@ impl UpdateWeights {
             corr_ln: LayerNorm::take(t, "update.corr.3", dim)?,
             corr5: lin(t, "update.corr.5", dim, dim)?,
             norm: LayerNorm::take(t, "update.norm", dim)?,
-            c1: [
-                lin(t, "update.c1.0", dim, dim)?,
-                lin(t, "update.c1.2", dim, dim)?,
-            ],
-            c2: [
-                lin(t, "update.c2.0", dim, dim)?,
-                lin(t, "update.c2.2", dim, dim)?,
-            ],
+            c1,
+            c2,
+            c_zero,
             agg_kk: agg(t, "update.agg_kk")?,
             agg_ij: agg(t, "update.agg_ij")?,
             gru_ln: [
@@ -397,29 +410,43 @@ impl UpdateWeights {
         let [t1, t2, t3] = t;
         let (t1, t2, t3) = (&mut t1[..2 * n], &mut t2[..2 * n], &mut t3[..2 * n]);
 
-        // 1. net += inp + CorrMLP(corr).
+        // 1. net += inp + CorrMLP(corr); corr.2's bias joins its LayerNorm's pass, corr.5's the
+        // `inp` pass, and corr.5 accumulates straight into `net`.
         self.corr0.apply(corr, e, t1, true, th);
-        self.corr2.apply(t1, e, t2, false, th);
-        self.corr_ln.apply(&mut t2[..n], d, true);
-        self.corr5.apply(t2, e, t1, false, th);
-        for ((v, a), b) in net.iter_mut().zip(inp).zip(t1.iter()) {
-            *v += a + b;
-        }
+        self.corr2.gemm(t1, e, t2, false, th);
+        self.corr_ln.apply(&mut t2[..n], d, &self.corr2.b, true);
+        rowops::add_rows(net, inp, &self.corr5.b);
+        self.corr5.gemm(t2, e, net, true, th);
         // 2. LayerNorm.
-        self.norm.apply(net, d, false);
-        // 3–4. Temporal neighbours; the mask zeroes the MLP input (network.md §7 step 4).
+        self.norm.apply(net, d, &[], false);
+        // 3–4. Temporal neighbours; the mask zeroes the MLP input (network.md §7 step 4), so
+        // masked edges all get the constant `c(0)` and only the others go through the GEMMs.
         neighbors(edges.kk, edges.jj, ix, jx, order);
-        for (nb, mlp) in [(&*ix, &self.c1), (&*jx, &self.c2)] {
-            for (r, &src) in t1.chunks_exact_mut(d).zip(&nb[..e]) {
+        for ((nb, mlp), zero) in [(&*ix, &self.c1), (&*jx, &self.c2)]
+            .into_iter()
+            .zip(&self.c_zero)
+        {
+            let mut rows = 0;
+            for &src in &nb[..e] {
                 if src >= 0 {
-                    r.copy_from_slice(&net[src as usize * d..][..d]);
-                } else {
-                    r.fill(0.0);
+                    t1[rows * d..][..d].copy_from_slice(&net[src as usize * d..][..d]);
+                    rows += 1;
                 }
             }
-            mlp[0].apply(t1, e, t2, true, th);
-            mlp[1].apply(t2, e, t1, false, th);
-            net.iter_mut().zip(t1.iter()).for_each(|(v, a)| *v += a);
+            if rows > 0 {
+                mlp[0].apply(t1, rows, t2, true, th);
+                mlp[1].apply(t2, rows, t1, false, th);
+            }
+            let mut k = 0;
+            for (row, &src) in net.chunks_exact_mut(d).zip(&nb[..e]) {
+                let add = if src >= 0 {
+                    k += 1;
+                    &t1[(k - 1) * d..][..d]
+                } else {
+                    zero.as_slice()
+                };
+                row.iter_mut().zip(add).for_each(|(v, a)| *v += a);
+            }
         }
         // 5–6. SoftAgg over patches, then over (source, target) frame pairs.
         for (agg, by_pair) in [(&self.agg_kk, false), (&self.agg_ij, true)] {
@@ -446,37 +473,7 @@ impl UpdateWeights {
             // Row e of t1: [logits (d) | values (d)].
             agg.gf.apply(net, e, t1, false, th);
             let gs = &mut groups[..ng * d];
-            let (mx, den) = chan.split_at_mut(d);
-            // Per group and channel: softmax of the logits over the group's edges (max-shifted,
-            // as torch_scatter does), then the weighted sum of the values.
-            let mut t = 0;
-            for (gi, acc) in gs.chunks_exact_mut(d).enumerate() {
-                let start = t;
-                while t < e && group_of[order[t] as usize] == gi as u32 {
-                    t += 1;
-                }
-                let members = &order[start..t];
-                mx.fill(f32::NEG_INFINITY);
-                for &m in members {
-                    let row = &t1[m as usize * 2 * d..][..d];
-                    mx.iter_mut().zip(row).for_each(|(a, &b)| *a = a.max(b));
-                }
-                den.fill(0.0);
-                for &m in members {
-                    let row = &mut t1[m as usize * 2 * d..][..d];
-                    row.iter_mut().zip(mx.iter()).for_each(|(l, &x)| *l -= x);
-                    exp_inplace(row);
-                    den.iter_mut().zip(row.iter()).for_each(|(z, &l)| *z += l);
-                }
-                den.iter_mut().for_each(|z| *z = 1.0 / *z);
-                acc.fill(0.0);
-                for &m in members {
-                    let (lrow, vrow) = t1[m as usize * 2 * d..][..2 * d].split_at(d);
-                    for (((a, &w), &v), &z) in acc.iter_mut().zip(lrow).zip(vrow).zip(den.iter()) {
-                        *a += w * z * v;
-                    }
-                }
-            }
+            rowops::softagg(t1, d, order, &group_of[..e], chan, gs);
             let gh = &mut groups_h[..ng * d];
             agg.h.apply(gs, ng, gh, false, th);
             for (row, &g) in net.chunks_exact_mut(d).zip(&group_of[..e]) {
@@ -487,45 +484,18 @@ impl UpdateWeights {
         }
         // 7. gru = LN, GatedResidual, LN, GatedResidual.
         for (ln, gr) in self.gru_ln.iter().zip(&self.gru) {
-            ln.apply(net, d, false);
-            // Row e of t1: [gate logits (d) | res.0 pre-activation (d)].
-            gr.gate_res0.apply(net, e, t1, false, th);
-            for (row, r) in t1.chunks_exact_mut(2 * d).zip(t2.chunks_exact_mut(d)) {
-                let (g, h) = row.split_at_mut(d);
-                r.iter_mut()
-                    .zip(h.iter())
-                    .for_each(|(a, &b)| *a = b.max(0.0));
-                g.iter_mut().for_each(|v| *v = -*v);
-                exp_inplace(g);
-            }
-            gr.res2.apply(t2, e, t3, false, th);
-            for ((v, row), r) in net
-                .chunks_exact_mut(d)
-                .zip(t1.chunks_exact(2 * d))
-                .zip(t3.chunks_exact(d))
-            {
-                for ((x, &eg), &rv) in v.iter_mut().zip(&row[..d]).zip(r) {
-                    *x += rv / (1.0 + eg);
-                }
-            }
+            ln.apply(net, d, &[], false);
+            // Row e of t1: [gate logits (d) | res.0 pre-activation (d)], biases still to add.
+            gr.gate_res0.gemm(net, e, t1, false, th);
+            let (bg, bh) = gr.gate_res0.b.split_at(d);
+            rowops::gate_split(t1, &mut t2[..n], bg, bh);
+            gr.res2.gemm(t2, e, t3, false, th);
+            rowops::gated_add(net, t1, &t3[..n], &gr.res2.b);
         }
         // 8. Heads on ReLU(net); the hidden state itself stays pre-ReLU.
-        for (i, row) in net.chunks_exact(d).enumerate() {
-            for o in 0..2 {
-                let (mut a, mut b) = (self.d.b[o], self.w.b[o]);
-                for ((&x, &wd), &ww) in row
-                    .iter()
-                    .zip(&self.d.w[o * d..][..d])
-                    .zip(&self.w.w[o * d..][..d])
-                {
-                    let r = x.max(0.0);
-                    a += r * wd;
-                    b += r * ww;
-                }
-                out.delta[2 * i + o] = a;
-                out.weight[2 * i + o] = 1.0 / (1.0 + (-b).exp());
-            }
-        }
+        rowops::heads(
+            net, d, &self.d.w, &self.d.b, &self.w.w, &self.w.b, out.delta, out.weight,
+        );
         Ok(())
     }
 }
