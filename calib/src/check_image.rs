@@ -100,7 +100,7 @@ pub fn render_check_image(
             // The map keeps only events with −0.5 ≤ x < W − 0.5, so rounding is in range.
             let (x, y) = (e.x.round() as usize, e.y.round() as usize);
             let i = y * w as usize + x;
-            net[i] += if e.polarity == Polarity::On { 1 } else { -1 };
+            net[i] += if e.polarity() == Polarity::On { 1 } else { -1 };
             count[i] += 1;
         }
         let max_count = count.iter().copied().max().unwrap_or(0).max(1) as f32;

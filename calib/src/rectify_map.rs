@@ -23,9 +23,10 @@ pub struct RectifyMap {
     raw_height: u32,
     rect_width: u32,
     rect_height: u32,
-    /// Row-major `raw_width · raw_height` entries plus one NaN sentinel for events outside the
-    /// raw sensor; NaN `x` marks a dropped pixel.
-    table: Vec<[f32; 2]>,
+    /// Row-major `raw_width · raw_height` entries plus one [`DROPPED`] sentinel for events
+    /// outside the raw sensor; each entry is the rectified `(x, y)` as [`pack_xy`] packs it, or
+    /// [`DROPPED`] for a dropped pixel.
+    table: Vec<u64>,
     valid_pixels: usize,
 }
 
@@ -50,17 +51,17 @@ impl RectifyMap {
                         // onto it; keep the half-open interval exact after rounding.
                         if (e[0] as f64) < x_max && (e[1] as f64) < y_max {
                             valid_pixels += 1;
-                            e
+                            pack_xy(e[0], e[1])
                         } else {
-                            [f32::NAN; 2]
+                            DROPPED
                         }
                     }
-                    _ => [f32::NAN; 2],
+                    _ => DROPPED,
                 };
                 table.push(entry);
             }
         }
-        table.push([f32::NAN; 2]);
+        table.push(DROPPED);
         RectifyMap {
             camera: id,
             raw_width: w,
@@ -96,11 +97,7 @@ impl RectifyMap {
     #[inline]
     pub fn rectify(&self, x: u16, y: u16) -> Option<(f32, f32)> {
         let e = self.table[self.index(x, y)];
-        if e[0].is_nan() {
-            None
-        } else {
-            Some((e[0], e[1]))
-        }
+        (e != DROPPED).then(|| unpack_xy(e))
     }
 
     #[inline(always)]
@@ -117,13 +114,14 @@ impl RectifyMap {
     /// how many were dropped. Does not clear `out`. Allocates only when `out` has less spare
     /// capacity than `events.len()` (reuse one `Vec` and the steady state allocates nothing).
     ///
-    /// The events go through in blocks of `BLOCK` (16): the table indices of the next block are
-    /// computed (and, for tables of at least `PREFETCH_MIN_BYTES`, 512 KiB, their cache lines
-    /// prefetched) before the current block's entries are read, so the table reads of events
-    /// that land far apart overlap instead of waiting on each other. Every event is written and
-    /// the output cursor advances only for kept ones: no data-dependent branch.
+    /// The events go through in blocks of `BLOCK` (32): a first pass computes the block's table
+    /// indices (and, for tables of at least `PREFETCH_MIN_BYTES`, 512 KiB, prefetches their
+    /// cache lines), a second reads the entries and writes the events, so the table reads of
+    /// events that land far apart are in flight together instead of waiting on each other.
+    /// Every event is written (two 8-byte stores) and the output cursor advances only for kept
+    /// ones: no data-dependent branch.
     pub fn rectify_events_into(&self, events: &[Event], out: &mut Vec<RectifiedEvent>) -> usize {
-        if self.table.len() * std::mem::size_of::<[f32; 2]>() >= PREFETCH_MIN_BYTES {
+        if self.table.len() * std::mem::size_of::<u64>() >= PREFETCH_MIN_BYTES {
             self.rectify_blocks::<true>(events, out)
         } else {
             self.rectify_blocks::<false>(events, out)
@@ -143,20 +141,22 @@ impl RectifyMap {
         let table = self.table.as_slice();
         let (w, h) = (self.raw_width as usize, self.raw_height as usize);
         let sentinel = table.len() - 1;
-        // Events off the sensor are rare: a predicted branch to a cold path costs less than
-        // the two conditional moves a select compiles to (measured 1.2-1.3x on uniform events).
+        // Events off the sensor are rare (decoders already drop them): a predicted branch to a
+        // cold path costs less than the select a combined bounds test compiles to.
         #[cold]
         #[inline(never)]
         fn off_sensor(sentinel: usize) -> usize {
-            sentinel
+            std::hint::black_box(sentinel)
         }
         let index = |ev: &Event| {
             let (x, y) = (ev.x as usize, ev.y as usize);
-            if x < w && y < h {
-                y * w + x
-            } else {
-                off_sensor(sentinel)
+            if x >= w {
+                return off_sensor(sentinel);
             }
+            if y >= h {
+                return off_sensor(sentinel);
+            }
+            y * w + x
         };
         let mut kept = 0usize;
         // Writes event `ev` with table entry `table[i]` at the cursor and advances it when kept.
@@ -164,38 +164,35 @@ impl RectifyMap {
             // SAFETY: `index` returns `y·w + x < w·h` or `sentinel = w·h`, both below
             // `table.len() = w·h + 1`.
             let e = unsafe { *table.get_unchecked(i) };
+            let (x, y) = unpack_xy(e);
             // SAFETY: `kept` is at most the number of events emitted before this one, so it is
             // below `events.len()`, the length of the spare slice `dst` points into.
             unsafe {
-                dst.add(kept).write(MaybeUninit::new(RectifiedEvent {
-                    t: ev.t,
-                    x: e[0],
-                    y: e[1],
-                    polarity: ev.polarity,
-                }))
+                dst.add(kept).write(MaybeUninit::new(RectifiedEvent::new(
+                    ev.t,
+                    x,
+                    y,
+                    ev.polarity,
+                )))
             };
-            kept += usize::from(!e[0].is_nan());
+            kept += usize::from(e != DROPPED);
         };
-        let blocks = events.chunks_exact(BLOCK);
-        let rest = blocks.remainder();
-        let (mut pending, mut pending_idx): (&[Event], [usize; BLOCK]) = (&[], [0; BLOCK]);
-        for block in blocks {
-            let mut idx = [0usize; BLOCK];
+        let mut blocks = events.chunks_exact(BLOCK);
+        let mut idx = [0u32; BLOCK];
+        for block in &mut blocks {
             for (slot, ev) in idx.iter_mut().zip(block) {
-                *slot = index(ev);
+                let i = index(ev);
                 if PREFETCH {
-                    prefetch(&table[*slot]);
+                    prefetch(&table[i]);
                 }
+                // `i ≤ w·h < 2³²` (u16 width and height).
+                *slot = i as u32;
             }
-            for (ev, &i) in pending.iter().zip(&pending_idx) {
-                emit(ev, i);
+            for (ev, &i) in block.iter().zip(&idx) {
+                emit(ev, i as usize);
             }
-            (pending, pending_idx) = (block, idx);
         }
-        for (ev, &i) in pending.iter().zip(&pending_idx) {
-            emit(ev, i);
-        }
-        for ev in rest {
+        for ev in blocks.remainder() {
             emit(ev, index(ev));
         }
         // SAFETY: the first `kept` slots of the spare capacity were initialised above (slot `k`
@@ -205,14 +202,29 @@ impl RectifyMap {
     }
 }
 
-/// Events per block of `RectifyMap::rectify_events_into` (16 measured best of 8, 16, 32 on the
-/// bench machine: enough table reads in flight, indices still in registers and L1).
-const BLOCK: usize = 16;
+/// The table entry of a dropped pixel (and of the off-sensor sentinel): all bits set, NaN in
+/// both halves and never the packing of a kept position (those are finite).
+const DROPPED: u64 = u64::MAX;
+
+/// A rectified position as one table entry: `x`'s bits low, `y`'s high.
+#[inline(always)]
+fn pack_xy(x: f32, y: f32) -> u64 {
+    u64::from(x.to_bits()) | (u64::from(y.to_bits()) << 32)
+}
+
+/// The inverse of [`pack_xy`].
+#[inline(always)]
+fn unpack_xy(e: u64) -> (f32, f32) {
+    (f32::from_bits(e as u32), f32::from_bits((e >> 32) as u32))
+}
+
+/// Events per block of `RectifyMap::rectify_events_into` (32 and 64 measured alike and ahead
+/// of 16 on uniform events on the bench machine; indices stay in L1).
+const BLOCK: usize = 32;
 
 /// Tables at least this large (bytes) are read with software prefetch: they do not fit a
 /// typical per-core L2 and random events miss it. Smaller tables stay cache-resident and the
-/// prefetch only costs an instruction per event (measured about 10 % slower on a stream with
-/// locality).
+/// prefetch only costs an instruction per event.
 const PREFETCH_MIN_BYTES: usize = 512 * 1024;
 
 /// A read hint for the cache line holding `p`; no effect on other architectures.
@@ -288,25 +300,16 @@ mod tests {
                 )
             })
             .collect();
-        for n in [0, 1, 15, 16, 17, 31, 32, 33, 47, 1000] {
+        for n in [0, 1, 15, 16, 17, 31, 32, 33, 47, 63, 64, 65, 95, 1000] {
             let evs = &events[..n];
             let want: Vec<RectifiedEvent> = evs
                 .iter()
                 .filter_map(|e| {
-                    map.rectify(e.x, e.y).map(|(x, y)| RectifiedEvent {
-                        t: e.t,
-                        x,
-                        y,
-                        polarity: e.polarity,
-                    })
+                    map.rectify(e.x, e.y)
+                        .map(|(x, y)| RectifiedEvent::new(e.t, x, y, e.polarity))
                 })
                 .collect();
-            let marker = RectifiedEvent {
-                t: -1,
-                x: 0.0,
-                y: 0.0,
-                polarity: Polarity::Off,
-            };
+            let marker = RectifiedEvent::new(-1, 0.0, 0.0, Polarity::Off);
             for prefetch in [false, true] {
                 // `out` keeps what it held: the results are appended.
                 let mut out = vec![marker];

@@ -79,7 +79,7 @@ impl VoxelGrid {
     pub fn rebuild(&mut self, events: &[RectifiedEvent], duration_us: i64, max_events: usize) {
         self.cells.fill(0.0);
         let Some(first) = events.first() else { return };
-        let t0 = first.t;
+        let t0 = first.t();
         let step = if max_events > 0 && events.len() > max_events {
             events.len().div_ceil(max_events)
         } else {
@@ -87,8 +87,8 @@ impl VoxelGrid {
         };
         let scale = 4.0 / duration_us.max(1) as f64;
         for ev in events.iter().step_by(step) {
-            let tau = ((ev.t - t0) as f64 * scale) as f32;
-            self.splat(ev.x, ev.y, tau, ev.polarity.sign());
+            let tau = ((ev.t() - t0) as f64 * scale) as f32;
+            self.splat(ev.x, ev.y, tau, ev.sign());
         }
     }
 
@@ -198,12 +198,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn ev(t: i64, x: f32, y: f32, on: bool) -> RectifiedEvent {
-        RectifiedEvent {
-            t,
-            x,
-            y,
-            polarity: if on { Polarity::On } else { Polarity::Off },
-        }
+        RectifiedEvent::new(t, x, y, if on { Polarity::On } else { Polarity::Off })
     }
 
     #[test]
@@ -294,10 +289,10 @@ mod tests {
             evs in proptest::collection::vec((0i64..49_000, 1.0f32..30.0, 1.0f32..20.0, any::<bool>()), 0..300)
         ) {
             let mut evs: Vec<_> = evs.into_iter().map(|(t, x, y, p)| ev(t, x, y, p)).collect();
-            evs.sort_by_key(|e| e.t);
+            evs.sort_by_key(|e| e.t());
             let mut g = VoxelGrid::new(32, 24);
             g.rebuild(&evs, 50_000, 0);
-            let net: f64 = evs.iter().map(|e| e.polarity.sign() as f64).sum();
+            let net: f64 = evs.iter().map(|e| e.polarity().sign() as f64).sum();
             prop_assert!((g.sum() - net).abs() < 1e-3);
         }
     }

@@ -27,11 +27,13 @@ fn steady_state_network_calls_do_not_allocate() {
     let net = DevoNet::from_state_dict(&StateDict::random(dims, 3)).unwrap();
     let (h, w) = (64, 96);
     let events: Vec<RectifiedEvent> = (0..2000)
-        .map(|i| RectifiedEvent {
-            t: i * 20,
-            x: (i * 37 % 960) as f32 * 0.1,
-            y: (i * 53 % 640) as f32 * 0.1,
-            polarity: events::Polarity::from_bit((i % 3 == 0) as u32),
+        .map(|i| {
+            RectifiedEvent::new(
+                i * 20,
+                (i * 37 % 960) as f32 * 0.1,
+                (i * 53 % 640) as f32 * 0.1,
+                events::Polarity::from_bit((i % 3 == 0) as u32),
+            )
         })
         .collect();
     let mut grid = VoxelGrid::new(w, h);

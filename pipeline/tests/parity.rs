@@ -38,15 +38,17 @@ fn voxel_grid_and_std_normalisation_match_reference() {
         &t["events_p"].data,
     );
     let evs: Vec<RectifiedEvent> = (0..ts.len())
-        .map(|i| RectifiedEvent {
-            t: ts[i] as i64,
-            x: xs[i],
-            y: ys[i],
-            polarity: if ps[i] != 0.0 {
-                Polarity::On
-            } else {
-                Polarity::Off
-            },
+        .map(|i| {
+            RectifiedEvent::new(
+                ts[i] as i64,
+                xs[i],
+                ys[i],
+                if ps[i] != 0.0 {
+                    Polarity::On
+                } else {
+                    Polarity::Off
+                },
+            )
         })
         .collect();
     let mut g = VoxelGrid::new(96, 64);

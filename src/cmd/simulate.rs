@@ -415,7 +415,7 @@ mod cache {
                 if wm.is_some_and(|wm| wm < end) {
                     break;
                 }
-                let n = rect.partition_point(|e| e.t < end);
+                let n = rect.partition_point(|e| e.t() < end);
                 grid.rebuild(&rect[..n], WINDOW_US, MAX_EVENTS);
                 let stats = grid.normalize_std();
                 let finite = stats.std.is_finite() && stats.std > 0.0;
@@ -426,7 +426,7 @@ mod cache {
                 );
                 info.push(WindowInfo {
                     events: n,
-                    first_t: rect.first().filter(|_| n > 0).map(|e| e.t),
+                    first_t: rect.first().filter(|_| n > 0).map(|e| e.t()),
                     mean: stats.mean,
                     std: stats.std,
                 });

@@ -140,7 +140,7 @@ impl FrameBuilder {
                 0
             };
             if id == CameraId::Left {
-                t0_left = out.first().map(|e| e.t);
+                t0_left = out.first().map(|e| e.t());
             }
             cameras[i] = CameraFrameStats {
                 events: evs.len(),

@@ -74,12 +74,7 @@ pub fn edge_events(w: u16, h: u16) -> Vec<Event> {
 pub fn naive(map: &RectifyMap, events: &[Event], out: &mut Vec<RectifiedEvent>) -> usize {
     for ev in events {
         if let Some((x, y)) = map.rectify(ev.x, ev.y) {
-            out.push(RectifiedEvent {
-                t: ev.t,
-                x,
-                y,
-                polarity: ev.polarity,
-            });
+            out.push(RectifiedEvent::new(ev.t, x, y, ev.polarity));
         }
     }
     events.len() - out.len()

@@ -62,17 +62,77 @@ impl Event {
 /// An event moved to rectified, undistorted image coordinates (calib's per-pixel table makes
 /// them; the voxel grids consume them). Pixel centres sit at integers:
 /// `−0.5 ≤ x < width − 0.5`, `−0.5 ≤ y < height − 0.5`.
-#[derive(Copy, Clone, Debug, PartialEq)]
-#[repr(C)]
+///
+/// 16 bytes: the time and the polarity share one word (`t · 2 + polarity bit`), so the
+/// rectification kernel writes one event with two 8-byte stores and a stream of them is a
+/// third smaller than with a separate polarity byte and its padding. Read them with
+/// [`RectifiedEvent::t`] and [`RectifiedEvent::polarity`]; `x` and `y` are plain fields.
+#[derive(Copy, Clone, PartialEq)]
+#[repr(C, align(16))]
 pub struct RectifiedEvent {
-    /// Sensor time in microseconds (unchanged by rectification).
-    pub t: i64,
+    /// `t << 1 | polarity bit`.
+    t_polarity: i64,
     /// Rectified column in full-resolution pixels.
     pub x: f32,
     /// Rectified row in full-resolution pixels.
     pub y: f32,
-    /// Sign of the change (unchanged).
-    pub polarity: Polarity,
+}
+
+impl RectifiedEvent {
+    /// Times this large or larger in magnitude (2⁶² µs, about 146 000 years) do not fit beside
+    /// the polarity bit.
+    pub const T_LIMIT: i64 = 1 << 62;
+
+    /// An event at sensor time `t` (µs, `|t| < T_LIMIT`: the top bit of a larger magnitude is
+    /// lost), rectified position `(x, y)` in full-resolution pixels, and `polarity`.
+    #[inline(always)]
+    pub fn new(t: i64, x: f32, y: f32, polarity: Polarity) -> RectifiedEvent {
+        RectifiedEvent {
+            t_polarity: Self::pack(t, polarity),
+            x,
+            y,
+        }
+    }
+
+    /// The combined time/polarity word of [`RectifiedEvent::new`] (for kernels that build the
+    /// 16 bytes themselves).
+    #[inline(always)]
+    pub fn pack(t: i64, polarity: Polarity) -> i64 {
+        t.wrapping_shl(1) | polarity as i64
+    }
+
+    /// Sensor time in microseconds (unchanged by rectification).
+    #[inline(always)]
+    pub fn t(&self) -> i64 {
+        self.t_polarity >> 1
+    }
+
+    /// Sign of the change (unchanged by rectification).
+    #[inline(always)]
+    pub fn polarity(&self) -> Polarity {
+        if self.t_polarity & 1 != 0 {
+            Polarity::On
+        } else {
+            Polarity::Off
+        }
+    }
+
+    /// +1.0 for `On`, −1.0 for `Off` (the voxel-grid sign), without a branch.
+    #[inline(always)]
+    pub fn sign(&self) -> f32 {
+        (self.t_polarity & 1) as f32 * 2.0 - 1.0
+    }
+}
+
+impl std::fmt::Debug for RectifiedEvent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RectifiedEvent")
+            .field("t", &self.t())
+            .field("x", &self.x)
+            .field("y", &self.y)
+            .field("polarity", &self.polarity())
+            .finish()
+    }
 }
 
 /// An edge on an external trigger input, timestamped on the same counter as CD events.
@@ -97,4 +157,27 @@ pub struct ImuSample {
     pub gyro_radps: [f32; 3],
     /// Die temperature in °C (NaN when unknown).
     pub temperature_c: f32,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rectified_event_is_16_bytes_and_keeps_time_and_polarity() {
+        assert_eq!(std::mem::size_of::<RectifiedEvent>(), 16);
+        let lim = RectifiedEvent::T_LIMIT;
+        for t in [0, 1, -1, 20, -20, 1_700_000_000_000_000, lim - 1, -lim] {
+            for p in [Polarity::Off, Polarity::On] {
+                let e = RectifiedEvent::new(t, -0.5, 479.25, p);
+                assert_eq!((e.t(), e.polarity(), e.x, e.y), (t, p, -0.5, 479.25));
+                assert_eq!(e.sign(), p.sign());
+            }
+        }
+        let e = RectifiedEvent::new(7, 1.0, 2.0, Polarity::On);
+        assert_eq!(
+            format!("{e:?}"),
+            "RectifiedEvent { t: 7, x: 1.0, y: 2.0, polarity: On }"
+        );
+    }
 }
