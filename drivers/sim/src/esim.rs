@@ -198,6 +198,8 @@ pub(crate) struct PixelBank {
     pieces: Vec<(f64, f32)>,
     /// Scratch: four interleaved change histograms.
     hist4: Vec<u32>,
+    /// Scratch: the pixels that may fire in the current interval.
+    flagged: Vec<u32>,
 }
 
 /// Per-interval constants shared by all pixels.
@@ -234,6 +236,7 @@ impl PixelBank {
             noise_rate_hz: Vec::with_capacity(n),
             pieces: Vec::new(),
             hist4: Vec::new(),
+            flagged: Vec::new(),
         };
         let cam_seed = hash2(seed, 0xE5_1000 + camera);
         for (i, &l) in l0.iter().enumerate() {
@@ -310,13 +313,14 @@ impl PixelBank {
         let mut sub = std::mem::take(&mut self.hist4);
         sub.clear();
         sub.resize(4 * bins, 0);
-        let (mut x, mut y) = (0usize, self.y0);
-        for (i, &lb) in l1.iter().enumerate() {
-            let la = self.l_prev[i];
-            let change = (lb - la).abs();
-            max_change = max_change.max(change);
-            sub[(i & 3) * bins + ((change * (1.0 / CHANGE_BIN_WIDTH)) as usize).min(last_bin)] += 1;
-            if flickering {
+        if flickering {
+            let (mut x, mut y) = (0usize, self.y0);
+            for (i, &lb) in l1.iter().enumerate() {
+                let la = self.l_prev[i];
+                let change = (lb - la).abs();
+                max_change = max_change.max(change);
+                sub[(i & 3) * bins
+                    + ((change * (1.0 / CHANGE_BIN_WIDTH)) as usize).min(last_bin)] += 1;
                 for w in pieces.windows(2) {
                     let (ta, tb) = (w[0].0, w[1].0);
                     let fa = ((ta - t0) / span) as f32;
@@ -325,38 +329,82 @@ impl PixelBank {
                     let vb = la + (lb - la) * fb + w[1].1;
                     self.crossings(i, x, y, ta, va, tb, vb, t0, refractory, jitter, keys);
                 }
-            } else if la != lb {
-                // The early exit of `crossings`, inline: most pixels cross nothing.
-                let on = lb > la;
-                let c = if on { self.c_on[i] } else { self.c_off[i] };
-                let c_min = (c - JITTER_REACH * jitter).max(0.01);
-                let l_ref = self.l_ref[i];
-                if !((on && l_ref + c_min > lb) || (!on && l_ref - c_min < lb)) {
-                    self.crossings(i, x, y, t0, la, t1, lb, t0, refractory, jitter, keys);
+                self.noise(i, x, y, t0, t1, on_fraction, keys);
+                x += 1;
+                if x == self.width {
+                    x = 0;
+                    y += 1;
                 }
             }
-            // Background activity and hot pixels.
-            while self.next_noise_us[i] <= t1 {
-                let t = self.next_noise_us[i];
-                let bits = splitmix64(&mut self.rng[i]);
-                let on = unit_f64(bits) < on_fraction;
-                keys.push(key(((t - t0).max(0.0)) as u64, x, y, on));
-                let u = unit_f64(splitmix64(&mut self.rng[i]));
-                self.next_noise_us[i] = t - (1.0 - u).ln() / self.noise_rate_hz[i] as f64 * 1e6;
+        } else {
+            // First pass over plain slices (no event state changes): the change statistics
+            // and the pixels that may fire, i.e. that can reach a threshold (the early exit of
+            // `crossings`) or have background activity due. Most pixels do neither.
+            let n = l1.len();
+            let mut flagged = std::mem::take(&mut self.flagged);
+            flagged.resize(n, 0);
+            let mut count = 0usize;
+            let reach = JITTER_REACH * jitter;
+            let (l_prev, l_ref) = (&self.l_prev[..n], &self.l_ref[..n]);
+            let (c_on, c_off) = (&self.c_on[..n], &self.c_off[..n]);
+            let next_noise = &self.next_noise_us[..n];
+            for i in 0..n {
+                let (la, lb) = (l_prev[i], l1[i]);
+                let change = (lb - la).abs();
+                max_change = max_change.max(change);
+                sub[(i & 3) * bins
+                    + ((change * (1.0 / CHANGE_BIN_WIDTH)) as usize).min(last_bin)] += 1;
+                let on = lb > la;
+                let c_min = ((if on { c_on[i] } else { c_off[i] }) - reach).max(0.01);
+                let r = l_ref[i];
+                let cross = la != lb && !((on && r + c_min > lb) || (!on && r - c_min < lb));
+                flagged[count] = i as u32;
+                count += (cross || next_noise[i] <= t1) as usize;
             }
-            self.l_prev[i] = lb;
-            x += 1;
-            if x == self.width {
-                x = 0;
-                y += 1;
+            // Second pass: events of the flagged pixels, each pixel's crossings before its
+            // background events as before (the order within a render interval is restored by
+            // sorting the keys).
+            for &i in &flagged[..count] {
+                let i = i as usize;
+                let (x, y) = (i % self.width, self.y0 + i / self.width);
+                let (la, lb) = (self.l_prev[i], l1[i]);
+                if la != lb {
+                    self.crossings(i, x, y, t0, la, t1, lb, t0, refractory, jitter, keys);
+                }
+                self.noise(i, x, y, t0, t1, on_fraction, keys);
             }
+            self.flagged = flagged;
         }
+        self.l_prev.copy_from_slice(l1);
         for (b, h) in hist.iter_mut().enumerate() {
             *h = sub[b] + sub[bins + b] + sub[2 * bins + b] + sub[3 * bins + b];
         }
         self.hist4 = sub;
         self.pieces = pieces;
         max_change
+    }
+
+    /// Background activity and hot-pixel events of pixel `i` due by `t1`.
+    #[allow(clippy::too_many_arguments)]
+    #[inline]
+    fn noise(
+        &mut self,
+        i: usize,
+        x: usize,
+        y: usize,
+        t0: f64,
+        t1: f64,
+        on_fraction: f64,
+        keys: &mut Vec<u64>,
+    ) {
+        while self.next_noise_us[i] <= t1 {
+            let t = self.next_noise_us[i];
+            let bits = splitmix64(&mut self.rng[i]);
+            let on = unit_f64(bits) < on_fraction;
+            keys.push(key(((t - t0).max(0.0)) as u64, x, y, on));
+            let u = unit_f64(splitmix64(&mut self.rng[i]));
+            self.next_noise_us[i] = t - (1.0 - u).ln() / self.noise_rate_hz[i] as f64 * 1e6;
+        }
     }
 
     /// Level crossings of the straight segment `(ta, va) → (tb, vb)` for pixel `i`.
