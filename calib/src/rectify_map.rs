@@ -114,10 +114,10 @@ impl RectifyMap {
     /// how many were dropped. Does not clear `out`. Allocates only when `out` has less spare
     /// capacity than `events.len()` (reuse one `Vec` and the steady state allocates nothing).
     ///
-    /// The events go through in blocks of `BLOCK` (32): a first pass computes the block's table
-    /// indices (and, for tables of at least `PREFETCH_MIN_BYTES`, 512 KiB, prefetches their
-    /// cache lines), a second reads the entries and writes the events, so the table reads of
-    /// events that land far apart are in flight together instead of waiting on each other.
+    /// The events go through in blocks of `BLOCK` (64): the table indices of the next block are
+    /// computed (and, for tables of at least `PREFETCH_MIN_BYTES`, 512 KiB, their cache lines
+    /// prefetched) before the current block's entries are read, so the table reads of events
+    /// that land far apart are in flight together instead of waiting on each other.
     /// Every event is written (two 8-byte stores) and the output cursor advances only for kept
     /// ones: no data-dependent branch.
     pub fn rectify_events_into(&self, events: &[Event], out: &mut Vec<RectifiedEvent>) -> usize {
@@ -177,22 +177,40 @@ impl RectifyMap {
             };
             kept += usize::from(e != DROPPED);
         };
-        let mut blocks = events.chunks_exact(BLOCK);
-        let mut idx = [0u32; BLOCK];
-        for block in &mut blocks {
-            for (slot, ev) in idx.iter_mut().zip(block) {
+        // Two index blocks in turn: while block `b` is written from one, the indices of block
+        // `b + 1` go into the other and their table lines are prefetched, so every prefetch is
+        // 64 to 128 events ahead of its read.
+        let blocks = events.chunks_exact(BLOCK);
+        let rest = blocks.remainder();
+        let mut idx = [[0u32; BLOCK]; 2];
+        let fill = |slots: &mut [u32; BLOCK], block: &[Event]| {
+            for (slot, ev) in slots.iter_mut().zip(block) {
                 let i = index(ev);
                 if PREFETCH {
-                    prefetch(&table[i]);
+                    // SAFETY: `i < table.len()` (see `emit`).
+                    prefetch(unsafe { table.get_unchecked(i) });
                 }
                 // `i ≤ w·h < 2³²` (u16 width and height).
                 *slot = i as u32;
             }
-            for (ev, &i) in block.iter().zip(&idx) {
+        };
+        let mut pending: Option<&[Event]> = None;
+        for (b, block) in blocks.enumerate() {
+            fill(&mut idx[b & 1], block);
+            if let Some(prev) = pending {
+                for (ev, &i) in prev.iter().zip(&idx[(b + 1) & 1]) {
+                    emit(ev, i as usize);
+                }
+            }
+            pending = Some(block);
+        }
+        if let Some(prev) = pending {
+            let last = (events.len() / BLOCK + 1) & 1;
+            for (ev, &i) in prev.iter().zip(&idx[last]) {
                 emit(ev, i as usize);
             }
         }
-        for ev in blocks.remainder() {
+        for ev in rest {
             emit(ev, index(ev));
         }
         // SAFETY: the first `kept` slots of the spare capacity were initialised above (slot `k`
@@ -218,9 +236,9 @@ fn unpack_xy(e: u64) -> (f32, f32) {
     (f32::from_bits(e as u32), f32::from_bits((e >> 32) as u32))
 }
 
-/// Events per block of `RectifyMap::rectify_events_into` (32 and 64 measured alike and ahead
-/// of 16 on uniform events on the bench machine; indices stay in L1).
-const BLOCK: usize = 32;
+/// Events per block of `RectifyMap::rectify_events_into` (64 measured ahead of 16 and 32 on
+/// the bench machine, most on moving-edge and real events; the indices stay in L1).
+const BLOCK: usize = 64;
 
 /// Tables at least this large (bytes) are read with software prefetch: they do not fit a
 /// typical per-core L2 and random events miss it. Smaller tables stay cache-resident and the
@@ -300,7 +318,9 @@ mod tests {
                 )
             })
             .collect();
-        for n in [0, 1, 15, 16, 17, 31, 32, 33, 47, 63, 64, 65, 95, 1000] {
+        for n in [
+            0, 1, 31, 32, 33, 63, 64, 65, 127, 128, 129, 191, 192, 193, 1000,
+        ] {
             let evs = &events[..n];
             let want: Vec<RectifiedEvent> = evs
                 .iter()
