@@ -3,9 +3,10 @@
 //! digest) on the real recordings in ../shared/data/real and the bundled ones in tests/data.
 //! AEDAT 4 files also run the `aedat` crate (the peer: its packet reader, LZ4/Zstd and
 //! FlatBuffer event vectors, counting events) in the same run. Files that are absent are
-//! skipped with a message.
+//! skipped with a message. Times are the bench thread's CPU time.
 
 use std::path::{Path, PathBuf};
+use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use recording::inspect;
@@ -19,6 +20,28 @@ fn bundled(rel: &str) -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../../tests/data")
         .join(rel)
+}
+
+/// CPU time of the calling thread (user and system: the file reads count): on the shared,
+/// loaded machine a descheduled bench thread does not count against either reader.
+fn thread_cpu() -> Duration {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: `ts` is a valid, writable timespec.
+    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    assert_eq!(rc, 0, "CLOCK_THREAD_CPUTIME_ID unavailable");
+    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
+}
+
+/// Runs `f` `iters` times and returns the thread CPU time it took.
+fn cpu_time(iters: u64, mut f: impl FnMut() -> u64) -> Duration {
+    let t0 = thread_cpu();
+    for _ in 0..iters {
+        black_box(f());
+    }
+    thread_cpu() - t0
 }
 
 fn events_of(p: &Path) -> u64 {
@@ -110,14 +133,18 @@ fn files(c: &mut Criterion) {
         let n = events_of(&p);
         let mut g = c.benchmark_group(name);
         g.throughput(Throughput::Elements(n));
-        g.bench_function("sdevo", |b| b.iter(|| events_of(black_box(&p))));
+        g.bench_function("sdevo", |b| {
+            b.iter_custom(|it| cpu_time(it, || events_of(black_box(&p))))
+        });
         if peer {
             assert_eq!(
                 peer_aedat(&p),
                 n,
                 "{name}: peer and ours disagree on the count"
             );
-            g.bench_function("aedat-crate", |b| b.iter(|| peer_aedat(black_box(&p))));
+            g.bench_function("aedat-crate", |b| {
+                b.iter_custom(|it| cpu_time(it, || peer_aedat(black_box(&p))))
+            });
         }
         g.finish();
     }

@@ -283,6 +283,28 @@ enum State {
     Done,
 }
 
+/// Reads `r` to its end (at most `limit` bytes) into `buf` from its start; returns the bytes
+/// read. Unlike `read_to_end` after a `clear`, the buffer keeps its length between packets, so
+/// its bytes are zeroed once when it grows, not again for every packet.
+fn read_all(mut r: impl Read, buf: &mut Vec<u8>, limit: usize) -> std::io::Result<usize> {
+    let mut filled = 0;
+    loop {
+        if filled == buf.len() {
+            if buf.len() >= limit {
+                return Ok(filled);
+            }
+            let grow = buf.len().max(64 << 10).min(limit - buf.len());
+            buf.resize(buf.len() + grow, 0);
+        }
+        match r.read(&mut buf[filled..]) {
+            Ok(0) => return Ok(filled),
+            Ok(n) => filled += n,
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => return Err(e),
+        }
+    }
+}
+
 /// Decodes the packet stream of one AEDAT 4 file (bytes after the header).
 pub struct AedatDecoder {
     compression: Compression,
@@ -294,6 +316,8 @@ pub struct AedatDecoder {
     state: State,
     body: Vec<u8>,
     plain: Vec<u8>,
+    /// Bytes of `plain` that hold the current packet (the rest is left over from larger ones).
+    plain_len: usize,
     /// Pending event structs in `plain`: next index, end index (byte offsets).
     next: usize,
     end: usize,
@@ -320,6 +344,7 @@ impl AedatDecoder {
             },
             body: Vec::new(),
             plain: Vec::new(),
+            plain_len: 0,
             next: 0,
             end: 0,
             errors: 0,
@@ -328,29 +353,25 @@ impl AedatDecoder {
     }
 
     fn packet_done(&mut self) {
-        let limit = MAX_PACKET as u64;
         let ok = match self.compression {
             Compression::None => {
                 std::mem::swap(&mut self.plain, &mut self.body);
+                self.plain_len = self.plain.len();
                 true
             }
-            Compression::Lz4 => {
-                self.plain.clear();
-                lz4::Decoder::new(&self.body[..])
-                    .and_then(|d| d.take(limit).read_to_end(&mut self.plain))
-                    .is_ok()
-            }
-            Compression::Zstd => {
-                self.plain.clear();
-                zstd::stream::read::Decoder::with_buffer(&self.body[..])
-                    .and_then(|d| d.take(limit).read_to_end(&mut self.plain))
-                    .is_ok()
-            }
+            Compression::Lz4 => lz4::Decoder::new(&self.body[..])
+                .and_then(|d| read_all(d, &mut self.plain, MAX_PACKET))
+                .map(|n| self.plain_len = n)
+                .is_ok(),
+            Compression::Zstd => zstd::stream::read::Decoder::with_buffer(&self.body[..])
+                .and_then(|d| read_all(d, &mut self.plain, MAX_PACKET))
+                .map(|n| self.plain_len = n)
+                .is_ok(),
         };
         self.body.clear();
         let parsed = ok.then(|| {
             // Size prefix, then the FlatBuffer.
-            let fb = Fb(self.plain.get(4..)?);
+            let fb = Fb(self.plain.get(4..self.plain_len)?);
             let root = fb.root()?;
             let (first, n) = fb.vector(fb.field(root, 0)?)?;
             let bytes = n.checked_mul(16)?;
@@ -362,29 +383,45 @@ impl AedatDecoder {
         }
     }
 
+    /// Moves pending event structs into `out`, as many as it has room for. Every record is
+    /// written into the next free slot and the slot index moves on only for an event inside the
+    /// sensor (no branch per event); records outside are counted as errors.
     fn drain(&mut self, out: &mut EventBatch) {
-        while self.next < self.end && out.remaining() > 0 {
-            let r = &self.plain[self.next..self.next + 16];
-            self.next += 16;
-            let t = i64::from_le_bytes(r[..8].try_into().unwrap_or([0; 8]));
-            let x = i16::from_le_bytes([r[8], r[9]]);
-            let y = i16::from_le_bytes([r[10], r[11]]);
-            let inside = |v: i16, lim: u16| v >= 0 && (lim == 0 || (v as u16) < lim);
-            if !(inside(x, self.width) && inside(y, self.height)) {
-                self.errors += 1;
-                continue;
-            }
-            out.events.push(Event {
+        let k = ((self.end - self.next) / 16).min(out.remaining());
+        if k == 0 {
+            return;
+        }
+        // A negative i16 coordinate is 0x8000 or more as u16: outside either limit.
+        let lim = |d: u16| if d == 0 { 0x8000 } else { d as u32 };
+        let (lx, ly) = (lim(self.width), lim(self.height));
+        let records = &self.plain[self.next..self.next + 16 * k];
+        self.next += 16 * k;
+        out.events.reserve(k);
+        let len0 = out.events.len();
+        let spare = &mut out.events.spare_capacity_mut()[..k];
+        let (mut n, mut errors) = (0usize, 0u64);
+        let mut last_t = self.last_t.unwrap_or(i64::MIN);
+        for r in records.as_chunks::<16>().0 {
+            let t = i64::from_le_bytes([r[0], r[1], r[2], r[3], r[4], r[5], r[6], r[7]]);
+            let x = u16::from_le_bytes([r[8], r[9]]);
+            let y = u16::from_le_bytes([r[10], r[11]]);
+            let inside = ((x as u32) < lx) & ((y as u32) < ly);
+            spare[n].write(Event {
                 t,
-                x: x as u16,
-                y: y as u16,
-                polarity: if r[12] != 0 {
-                    Polarity::On
-                } else {
-                    Polarity::Off
-                },
+                x,
+                y,
+                polarity: Polarity::from_bit(r[12]),
             });
-            self.last_t = Some(self.last_t.map_or(t, |l| l.max(t)));
+            n += inside as usize;
+            errors += !inside as u64;
+            last_t = if inside { last_t.max(t) } else { last_t };
+        }
+        // SAFETY: the first `n` slots of the spare capacity were written above (each slot below
+        // `n` was written before `n` moved past it), and `n <= k <= spare capacity`.
+        unsafe { out.events.set_len(len0 + n) };
+        self.errors += errors;
+        if n > 0 {
+            self.last_t = Some(last_t);
         }
     }
 }

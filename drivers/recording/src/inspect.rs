@@ -162,8 +162,11 @@ fn summarize_raw(
         ..TopicSummary::default()
     };
     let mut hasher = digest.then(Sha256::new);
-    let mut batch = EventBatch::with_capacity(CameraId::Left, 1 << 16);
-    let mut buf = vec![0u8; 1 << 20];
+    // 64 KiB each (4 Ki events, 64 KiB of bytes): below the allocator's mmap threshold, so
+    // every call reuses heap memory instead of faulting in fresh pages (1 MiB each cost small
+    // AEDAT 4 files a fifth of their time in page faults), and both stay in the L2 cache.
+    let mut batch = EventBatch::with_capacity(CameraId::Left, 1 << 12);
+    let mut buf = vec![0u8; 64 << 10];
     let (mut last_t, mut read) = (i64::MIN, info.payload_offset as u64);
     loop {
         let n = file.read(&mut buf).map_err(io)?;

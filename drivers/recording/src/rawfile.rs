@@ -18,6 +18,8 @@ use formats::raw::{RawHeader, parse_header};
 
 /// Bytes read at a time (and the most a header may take).
 const CHUNK: usize = 1 << 20;
+/// The step in which [`probe_stream`] reads its first bytes.
+const PROBE_STEP: usize = 64 << 10;
 /// Sensor sizes to choose from when a header gives none, smallest first.
 const KNOWN_SENSORS: [(u16, u16); 6] = [
     (240, 180),
@@ -177,27 +179,28 @@ impl RawInfo {
     }
 }
 
-/// Reads the header and the first megabyte of events.
-pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
-    probe_stream(path, None)
-}
+/// What [`probe_stream`] learns from the file's first bytes: the RAW header, the payload
+/// offset, a decoder for the payload, the DAT or AEDAT 4 header, and the geometry they give.
+type ProbedHeader = (
+    Option<RawHeader>,
+    usize,
+    Box<dyn Decoder>,
+    Option<formats::dat::DatHeader>,
+    Option<crate::aedat::AedatHeader>,
+    Option<(u16, u16)>,
+);
 
-/// [`probe`] for one event stream of an AEDAT 4 file, named as [`AedatStream::is_named`] says
-/// (`None`: the first); other kinds of files have one stream and ignore it.
-///
-/// [`AedatStream::is_named`]: crate::aedat::AedatStream::is_named
-pub fn probe_stream(path: &Path, aedat_stream: Option<&str>) -> Result<RawInfo, SourceError> {
-    let mut file = File::open(path).map_err(|e| io_err(path, e))?;
-    let mut head = Vec::with_capacity(CHUNK);
-    (&mut file)
-        .take(CHUNK as u64)
-        .read_to_end(&mut head)
-        .map_err(|e| io_err(path, e))?;
+/// Parses the header at the start of `head` (see [`probe_stream`]).
+fn probe_header(
+    path: &Path,
+    head: &[u8],
+    aedat_stream: Option<&str>,
+) -> Result<ProbedHeader, SourceError> {
     let (mut dat, mut aedat, mut known) = (None, None, None);
-    let (header, payload_offset, mut dec): (_, _, Box<dyn Decoder>) = if head
+    let (header, payload_offset, dec): (_, _, Box<dyn Decoder>) = if head
         .starts_with(crate::aedat::MAGIC)
     {
-        let mut h = crate::aedat::parse_header(&head).map_err(|e| format_err(path, "header", e))?;
+        let mut h = crate::aedat::parse_header(head).map_err(|e| format_err(path, "header", e))?;
         if let Some(name) = aedat_stream {
             h.select(name).map_err(|e| format_err(path, "header", e))?;
         }
@@ -214,7 +217,7 @@ pub fn probe_stream(path: &Path, aedat_stream: Option<&str>) -> Result<RawInfo, 
         aedat = Some(h);
         (None, offset, dec)
     } else if is_dat_name(path) {
-        let h = formats::dat::parse_dat_header(&head)
+        let h = formats::dat::parse_dat_header(head)
             .map_err(|e| format_err(path, "header", e.to_string()))?;
         known = h.geometry;
         let dec = Box::new(h.decoder());
@@ -222,13 +225,13 @@ pub fn probe_stream(path: &Path, aedat_stream: Option<&str>) -> Result<RawInfo, 
         dat = Some(h);
         (None, offset, dec)
     } else if head.starts_with(b"% ") {
-        let header = parse_header(&head).map_err(|e| format_err(path, "header", e.to_string()))?;
+        let header = parse_header(head).map_err(|e| format_err(path, "header", e.to_string()))?;
         let dec = header
             .decoder()
             .map_err(|e| format_err(path, "header", e.to_string()))?;
         let offset = header.payload_offset;
         (Some(header), offset, dec)
-    } else if crate::ecd::looks_like_ecd(&head) {
+    } else if crate::ecd::looks_like_ecd(head) {
         (None, 0, Box::new(crate::ecd::EcdTextDecoder::new(0, 0)))
     } else {
         return Err(format_err(
@@ -237,19 +240,70 @@ pub fn probe_stream(path: &Path, aedat_stream: Option<&str>) -> Result<RawInfo, 
             "neither a Prophesee RAW header nor `t x y p` text",
         ));
     };
-    let mut batch = EventBatch::with_capacity(CameraId::Left, 1 << 16);
-    let mut rest = &head[payload_offset.min(head.len())..];
+    Ok((header, payload_offset, dec, dat, aedat, known))
+}
+
+/// Reads the header and the first megabyte of events (at most).
+pub fn probe(path: &Path) -> Result<RawInfo, SourceError> {
+    probe_stream(path, None)
+}
+
+/// [`probe`] for one event stream of an AEDAT 4 file, named as [`AedatStream::is_named`] says
+/// (`None`: the first); other kinds of files have one stream and ignore it.
+///
+/// [`AedatStream::is_named`]: crate::aedat::AedatStream::is_named
+pub fn probe_stream(path: &Path, aedat_stream: Option<&str>) -> Result<RawInfo, SourceError> {
+    let mut file = File::open(path).map_err(|e| io_err(path, e))?;
+    // The file is read in 64 KiB steps, up to CHUNK, only as far as the probe needs: a header
+    // that gives the geometry needs the header and the first event, which on small files is a
+    // fraction of the megabyte (reading and faulting in a fresh megabyte cost small AEDAT 4
+    // files about a fifth of `inspect`).
+    let mut head = Vec::with_capacity(PROBE_STEP);
+    let mut more = |head: &mut Vec<u8>| -> Result<bool, SourceError> {
+        let want = PROBE_STEP.min(CHUNK.saturating_sub(head.len()));
+        let n = (&mut file)
+            .take(want as u64)
+            .read_to_end(head)
+            .map_err(|e| io_err(path, e))?;
+        Ok(n > 0)
+    };
+    more(&mut head)?;
+    // A header cut off by a step (an error, or a header that takes every byte read so far, as
+    // a RAW header cut at a line end does) is parsed again with more bytes.
+    let (header, payload_offset, mut dec, dat, aedat, known) = loop {
+        match probe_header(path, &head, aedat_stream) {
+            Ok(h) if h.1 < head.len() => break h,
+            Ok(h) => {
+                if !more(&mut head)? {
+                    break h;
+                }
+            }
+            Err(e) => {
+                if !more(&mut head)? {
+                    return Err(e);
+                }
+            }
+        }
+    };
+    let mut batch = EventBatch::with_capacity(CameraId::Left, 1 << 12);
+    let mut pos = payload_offset.min(head.len());
     let (mut first, mut max_x, mut max_y) = (None, 0u16, 0u16);
     // With the geometry in the header only the first event's time is needed: stop there
     // instead of decoding the whole first megabyte again.
     let geometry_known = header.as_ref().and_then(|h| h.geometry).or(known).is_some();
-    while !rest.is_empty() {
+    loop {
         if geometry_known && first.is_some() {
             break;
         }
+        if pos >= head.len() {
+            if !more(&mut head)? {
+                break;
+            }
+            continue;
+        }
         batch.clear();
-        let n = dec.decode(rest, &mut batch);
-        rest = &rest[n..];
+        let n = dec.decode(&head[pos..], &mut batch);
+        pos += n;
         for e in &batch.events {
             first.get_or_insert(e.t);
             max_x = max_x.max(e.x);
@@ -377,5 +431,55 @@ impl CameraStream for RawStream {
             return Ok(StreamStatus::End);
         }
         Ok(StreamStatus::Batch)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use events::{Event, Polarity};
+    use formats::evt3::Evt3Encoder;
+
+    /// A RAW file whose header is `comment_lines` lines long, then EVT 3.0 words of two events.
+    fn raw_file(name: &str, comment_lines: usize, geometry: bool) -> PathBuf {
+        let mut bytes = Vec::new();
+        for i in 0..comment_lines {
+            bytes.extend_from_slice(format!("% comment_{i:06} {}\n", "x".repeat(40)).as_bytes());
+        }
+        bytes.extend_from_slice(b"% evt 3.0\n");
+        if geometry {
+            bytes.extend_from_slice(b"% geometry 1280x720\n");
+        }
+        bytes.extend_from_slice(b"% end\n");
+        let header_len = bytes.len();
+        let evs = [
+            Event::new(5_000, 10, 20, Polarity::On),
+            Event::new(9_000, 700, 400, Polarity::Off),
+        ];
+        Evt3Encoder::new().encode(&evs, &mut bytes);
+        let dir = std::env::temp_dir().join(format!("sdevo-probe-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("temp dir");
+        let p = dir.join(name);
+        std::fs::write(&p, &bytes).expect("write");
+        assert!(header_len > 0);
+        p
+    }
+
+    /// Headers shorter and longer than the probe's first 64 KiB step, with and without the
+    /// geometry: the same payload offset, geometry and first event time.
+    #[test]
+    fn probe_reads_long_headers_in_steps() {
+        for (lines, geometry) in [(0, true), (0, false), (3_000, true), (3_000, false)] {
+            let p = raw_file(&format!("h{lines}-{geometry}.raw"), lines, geometry);
+            let bytes = std::fs::read(&p).expect("read");
+            let want = parse_header(&bytes).expect("header").payload_offset;
+            let info = probe(&p).expect("probe");
+            assert_eq!(info.payload_offset, want, "{lines} lines");
+            assert!(lines == 0 || want > PROBE_STEP, "header spans a step");
+            assert_eq!(info.first_us, Some(5_000), "{lines} lines");
+            assert_eq!(info.size, (1280, 720), "{lines} lines, geometry {geometry}");
+            assert_eq!(info.size_inferred, !geometry);
+            std::fs::remove_file(&p).ok();
+        }
     }
 }
