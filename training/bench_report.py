@@ -19,6 +19,7 @@ ROWS = [
     ("inet 640×480", "net_640x480/inet", "inet_640x480", 2 * 6.4217088),
     ("scorer 640×480", "net_640x480/scorer", "scorer_640x480", None),
     ("update, 1,000 edges", "update/1000_edges", "update_1000_edges", None),
+    ("update, 1,000 edges (dense)", "update/1000_edges_dense", "update_1000_edges_dense", None),
     ("correlation, 1,000 edges", "correlation/1000_edges", "corr_1000_edges", 2 * 0.147456),
 ]
 

@@ -104,10 +104,23 @@ fn graph(e: usize) -> (Vec<i64>, Vec<i64>, Vec<i64>) {
     (ii, jj, kk)
 }
 
+/// The denser graph of `examples/net_timing.rs`: 100 patches (10 source frames × 10) each seen
+/// in all 10 target frames, so almost every edge has temporal neighbours.
+fn graph_dense() -> (Vec<i64>, Vec<i64>, Vec<i64>) {
+    let (mut ii, mut jj, mut kk) = (Vec::new(), Vec::new(), Vec::new());
+    for p in 0..100i64 {
+        for t in 0..10i64 {
+            ii.push(p / 10);
+            jj.push(t);
+            kk.push(p);
+        }
+    }
+    (ii, jj, kk)
+}
+
 fn update(c: &mut Criterion) {
     let net = DevoNet::from_state_dict(&StateDict::random(NetDims::OFFICIAL, 7)).unwrap();
     let d = net.dims().dim_inet;
-    let (ii, jj, kk) = graph(EDGES);
     let mut r = SplitMix64(5);
     let mut rnd = |n: usize| {
         (0..n)
@@ -118,42 +131,47 @@ fn update(c: &mut Criterion) {
     let mut hidden = net0.clone();
     let (mut delta, mut weight) = (vec![0.0; 2 * EDGES], vec![0.0; 2 * EDGES]);
     let mut s = UpdateScratch::new(EDGES, d, Threads::All);
-    let groups = {
-        let mut k = kk.clone();
-        k.sort();
-        k.dedup();
-        let mut p: Vec<_> = ii.iter().zip(&jj).collect();
-        p.sort();
-        p.dedup();
-        k.len() + p.len()
-    };
     let mut g = c.benchmark_group("update");
     g.sample_size(10)
         .measurement_time(Duration::from_secs(4))
         .warm_up_time(Duration::from_secs(1));
-    g.throughput(Throughput::Elements(2 * net.update().macs(EDGES, groups)));
-    g.bench_function("1000_edges", |b| {
-        b.iter(|| {
-            hidden.copy_from_slice(&net0);
-            net.update()
-                .forward(
-                    &mut hidden,
-                    &inp,
-                    &corr,
-                    Edges {
-                        ii: &ii,
-                        jj: &jj,
-                        kk: &kk,
-                    },
-                    UpdateOut {
-                        delta: &mut delta,
-                        weight: &mut weight,
-                    },
-                    &mut s,
-                )
-                .unwrap()
-        })
-    });
+    for (name, (ii, jj, kk)) in [
+        ("1000_edges", graph(EDGES)),
+        ("1000_edges_dense", graph_dense()),
+    ] {
+        let groups = {
+            let mut k = kk.clone();
+            k.sort();
+            k.dedup();
+            let mut p: Vec<_> = ii.iter().zip(&jj).collect();
+            p.sort();
+            p.dedup();
+            k.len() + p.len()
+        };
+        g.throughput(Throughput::Elements(2 * net.update().macs(EDGES, groups)));
+        g.bench_function(name, |b| {
+            b.iter(|| {
+                hidden.copy_from_slice(&net0);
+                net.update()
+                    .forward(
+                        &mut hidden,
+                        &inp,
+                        &corr,
+                        Edges {
+                            ii: &ii,
+                            jj: &jj,
+                            kk: &kk,
+                        },
+                        UpdateOut {
+                            delta: &mut delta,
+                            weight: &mut weight,
+                        },
+                        &mut s,
+                    )
+                    .unwrap()
+            })
+        });
+    }
     g.finish();
 }
 
