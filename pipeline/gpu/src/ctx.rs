@@ -31,9 +31,16 @@ pub(crate) enum K {
     GatePrep,
     GateCombine,
     Heads,
+    /// [`shaders::PATCHIFY`] on the correlation storage (pyramid level 1 → patch store), in the
+    /// correlation's precision; [`K::Patchify`] is the fp32 one (context patches).
+    PatchifyG,
 }
 
-const SOURCES: [(K, &str); 19] = [
+/// The kernels that read or write the correlation data (pyramid levels, patch store), compiled
+/// with `st = f16` when the engine runs the correlation in fp16.
+const CORR_STORAGE: [K; 5] = [K::PyrL1, K::PyrL2, K::PatchifyG, K::Corr, K::CorrR0];
+
+const SOURCES: [(K, &str); 20] = [
     (K::Conv, shaders::CONV),
     (K::Linear, shaders::LINEAR),
     (K::InormStats, shaders::INORM_STATS),
@@ -53,7 +60,68 @@ const SOURCES: [(K, &str); 19] = [
     (K::GatePrep, shaders::GATE_PREP),
     (K::GateCombine, shaders::GATE_COMBINE),
     (K::Heads, shaders::HEADS),
+    (K::PatchifyG, shaders::PATCHIFY),
 ];
+
+/// The storage precision of the correlation data: the feature pyramids of the ring, the patch
+/// store and the correlation kernels that read them (products and sums stay f32 either way).
+///
+/// [`GpuEngine::new`](crate::GpuEngine::new) takes it from the environment variable
+/// `SDEVO_GPU_CORR` (`fp32`, `fp16` or `auto`; unset means `fp32`), so `sdevo run --backend gpu`
+/// can pick it without a flag; [`GpuEngine::with_precision`](crate::GpuEngine::with_precision)
+/// takes it as an argument.
+#[derive(Copy, Clone, Debug, PartialEq, Eq, Default)]
+pub enum Precision {
+    /// fp32 storage (the default, the one the parity tests at 1e-3 check).
+    #[default]
+    Fp32,
+    /// fp16 storage (half the bytes); an error on an adapter without `shader-f16`.
+    Fp16,
+    /// fp16 when the adapter offers `shader-f16`, otherwise fp32.
+    Auto,
+}
+
+impl std::str::FromStr for Precision {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Precision, String> {
+        match s {
+            "fp32" => Ok(Precision::Fp32),
+            "fp16" => Ok(Precision::Fp16),
+            "auto" => Ok(Precision::Auto),
+            other => Err(format!(
+                "unknown correlation precision `{other}` (expected fp32, fp16 or auto)"
+            )),
+        }
+    }
+}
+
+impl std::fmt::Display for Precision {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(match self {
+            Precision::Fp32 => "fp32",
+            Precision::Fp16 => "fp16",
+            Precision::Auto => "auto",
+        })
+    }
+}
+
+impl Precision {
+    /// The environment variable [`Precision::from_env`] reads.
+    pub const ENV: &'static str = "SDEVO_GPU_CORR";
+
+    /// `SDEVO_GPU_CORR` (`fp32` when unset); a value that is not `fp32`, `fp16` or `auto` is an
+    /// error naming the variable.
+    pub fn from_env() -> Result<Precision, GpuError> {
+        match std::env::var(Self::ENV) {
+            Err(std::env::VarError::NotPresent) => Ok(Precision::Fp32),
+            Err(e) => Err(GpuError::Config(format!("{}: {e}", Self::ENV))),
+            Ok(v) => v
+                .trim()
+                .parse()
+                .map_err(|e: String| GpuError::Config(format!("{}: {e}", Self::ENV))),
+        }
+    }
+}
 
 /// Facts about the adapter the engine runs on.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -66,7 +134,8 @@ pub struct AdapterSummary {
     pub driver: String,
     /// Device type (`Cpu` for software rasterisers such as lavapipe).
     pub device_type: String,
-    /// Whether the adapter offers `shader-f16` (not used yet: the kernels are fp32).
+    /// Whether the adapter offers `shader-f16` (what [`Precision::Fp16`] and
+    /// [`Precision::Auto`] need for the fp16 correlation data).
     pub shader_f16: bool,
 }
 
@@ -87,6 +156,8 @@ pub(crate) struct Gpu {
     pipes: Vec<wgpu::ComputePipeline>,
     error: Arc<Mutex<Option<String>>>,
     pub max_binding: u64,
+    /// Whether the correlation data is fp16 (the device was opened with `shader-f16`).
+    pub corr_f16: bool,
     /// Bytes written to the device (buffer uploads and kernel parameters) and read back, since
     /// the device was opened.
     up_bytes: AtomicU64,
@@ -174,13 +245,31 @@ impl AdapterSummary {
 
 impl Gpu {
     /// Finds an adapter (Vulkan, Metal or DX12; high-performance preference, software adapters
-    /// allowed), opens a device with the adapter's own limits and compiles every kernel.
-    pub(crate) fn new() -> Result<Gpu, GpuError> {
+    /// allowed), opens a device with the adapter's own limits (and `shader-f16` when the
+    /// correlation runs in fp16) and compiles every kernel.
+    pub(crate) fn new(precision: Precision) -> Result<Gpu, GpuError> {
         let (adapter, summary) = find_adapter()?;
+        let corr_f16 = match precision {
+            Precision::Fp32 => false,
+            Precision::Auto => summary.shader_f16,
+            Precision::Fp16 if summary.shader_f16 => true,
+            Precision::Fp16 => {
+                return Err(GpuError::Config(format!(
+                    "fp16 correlation asked for, but the adapter {} does not offer shader-f16 \
+                     (use fp32 or auto)",
+                    summary.name
+                )));
+            }
+        };
+        let features = if corr_f16 {
+            wgpu::Features::SHADER_F16
+        } else {
+            wgpu::Features::empty()
+        };
         let limits = adapter.limits();
         let (device, queue) = block_on(adapter.request_device(&wgpu::DeviceDescriptor {
             label: Some("sdevo"),
-            required_features: wgpu::Features::empty(),
+            required_features: features,
             required_limits: limits.clone(),
             ..Default::default()
         }))
@@ -201,11 +290,17 @@ impl Gpu {
             pipes: Vec::new(),
             error,
             max_binding,
+            corr_f16,
             up_bytes: AtomicU64::new(0),
             down_bytes: AtomicU64::new(0),
         };
         for (k, src) in SOURCES {
-            let code = format!("{}{}", shaders::HEADER, src);
+            let prefix = if corr_f16 && CORR_STORAGE.contains(&k) {
+                "enable f16;\nalias st = f16;\n"
+            } else {
+                "alias st = f32;\n"
+            };
+            let code = format!("{prefix}{}{}", shaders::HEADER, src);
             let module = gpu
                 .device
                 .create_shader_module(wgpu::ShaderModuleDescriptor {
@@ -270,6 +365,31 @@ impl Gpu {
                 mapped_at_creation: false,
             }),
         })
+    }
+
+    /// A zeroed storage buffer of `n` elements of the correlation data's type (f16 or f32).
+    pub(crate) fn corr_buf(&self, label: &str, n: usize) -> Result<wgpu::Buffer, GpuError> {
+        let size = (self.corr_elem() * n.max(2)).next_multiple_of(4) as u64;
+        if size > self.max_binding {
+            return Err(GpuError::TooLarge {
+                what: label.to_string(),
+                bytes: size,
+                limit: self.max_binding,
+            });
+        }
+        Ok(self.device.create_buffer(&wgpu::BufferDescriptor {
+            label: Some(label),
+            size,
+            usage: wgpu::BufferUsages::STORAGE
+                | wgpu::BufferUsages::COPY_DST
+                | wgpu::BufferUsages::COPY_SRC,
+            mapped_at_creation: false,
+        }))
+    }
+
+    /// Bytes per element of the correlation data (2 in fp16, 4 in fp32).
+    pub(crate) fn corr_elem(&self) -> usize {
+        if self.corr_f16 { 2 } else { 4 }
     }
 
     /// A read-back buffer of `n` f32.
@@ -373,20 +493,22 @@ impl Gpu {
         self.check(what)
     }
 
-    /// Submits `enc` after appending copies of `(src, f32 offset, len)` into `staging`, waits, and
-    /// hands the copied values, back to back, to `out`.
-    pub(crate) fn finish_read(
+    /// Submits `enc` after appending copies of `(src, element offset, len)` into `staging`, waits,
+    /// and hands the copied values, back to back, to `out` (elements of `T`: f32, or u16 for the
+    /// bits of fp16 data; offsets and lengths in bytes must be multiples of 4).
+    pub(crate) fn finish_read<T: bytemuck::Pod>(
         &self,
         mut enc: wgpu::CommandEncoder,
         staging: &wgpu::Buffer,
-        parts: &mut [(&wgpu::Buffer, usize, &mut [f32])],
+        parts: &mut [(&wgpu::Buffer, usize, &mut [T])],
         what: &str,
     ) -> Result<(), GpuError> {
+        let sz = std::mem::size_of::<T>();
         let mut at = 0u64;
         for (src, off, dst) in parts.iter() {
-            let bytes = (dst.len() * 4) as u64;
+            let bytes = std::mem::size_of_val(*dst) as u64;
             if bytes > 0 {
-                enc.copy_buffer_to_buffer(src, (*off * 4) as u64, staging, at, bytes);
+                enc.copy_buffer_to_buffer(src, (*off * sz) as u64, staging, at, bytes);
             }
             at += bytes;
         }
@@ -415,7 +537,7 @@ impl Gpu {
         }
         {
             let view = slice.get_mapped_range();
-            let all: &[f32] = bytemuck::cast_slice(&view);
+            let all: &[T] = bytemuck::cast_slice(&view);
             let mut at = 0;
             for (_, _, dst) in parts.iter_mut() {
                 let n = dst.len();

@@ -6,7 +6,8 @@ use pipeline::net::{
 };
 
 use crate::GpuError;
-use crate::ctx::{AdapterSummary, Gpu, K, Step, Traffic, grid};
+use crate::ctx::{AdapterSummary, Gpu, K, Precision, Step, Traffic, grid};
+use crate::half::{f16_to_f32, f32_to_f16};
 use crate::weights::{ConvW, EncoderW, LinW, LnW, NetW};
 
 /// Sizes the engine allocates for, once, at construction.
@@ -251,6 +252,8 @@ struct HostScratch {
     edges: Vec<u32>,
     inp_idx: Vec<i32>,
     heads: Vec<f32>,
+    /// fp16 bits of patches on their way to or from the device store.
+    half: Vec<u16>,
 }
 
 /// The DEVO network on a wgpu device.
@@ -294,8 +297,20 @@ impl GpuEngine {
     /// Opens the first suitable GPU adapter and uploads the network of `sd` (validated by
     /// [`DevoNet::from_state_dict`], so the same files load and fail the same way on both
     /// backends). Never panics: no adapter, a device failure or a size past the device's limits
-    /// is a [`GpuError`].
+    /// is a [`GpuError`]. The correlation data's precision comes from `SDEVO_GPU_CORR`
+    /// ([`Precision::from_env`]; fp32 when unset).
     pub fn new(sd: &StateDict, cfg: GpuConfig) -> Result<GpuEngine, GpuError> {
+        Self::with_precision(sd, cfg, Precision::from_env()?)
+    }
+
+    /// [`GpuEngine::new`] with the correlation data's precision given: the ring's pyramid levels
+    /// and the patch store in fp16 ([`Precision::Fp16`], or [`Precision::Auto`] on an adapter
+    /// with `shader-f16`) or fp32; [`GpuEngine::corr_precision`] says which one runs.
+    pub fn with_precision(
+        sd: &StateDict,
+        cfg: GpuConfig,
+        precision: Precision,
+    ) -> Result<GpuEngine, GpuError> {
         let net = DevoNet::from_state_dict(sd).map_err(|e| GpuError::Weights(e.to_string()))?;
         let dims = net.dims();
         let (h, w) = (cfg.height, cfg.width);
@@ -310,7 +325,7 @@ impl GpuEngine {
                 "ring, max_patches and max_new_patches must be positive".into(),
             ));
         }
-        let gpu = Gpu::new()?;
+        let gpu = Gpu::new(precision)?;
         let wts = NetW::upload(&gpu, sd, dims)?;
         let cf = dims.dim_fnet;
         let ci = dims.dim_inet;
@@ -342,9 +357,9 @@ impl GpuEngine {
         let scores = gpu.buf("scores", sh * sw, None)?;
         let l1 = fh * fw * cf;
         let l2 = (fh / 4) * (fw / 4) * cf;
-        let ring_l1 = gpu.buf("ring level 1", cfg.ring * l1, None)?;
-        let ring_l2 = gpu.buf("ring level 2", cfg.ring * l2, None)?;
-        let patches = gpu.buf("patch features", cfg.max_patches * 9 * cf, None)?;
+        let ring_l1 = gpu.corr_buf("ring level 1", cfg.ring * l1)?;
+        let ring_l2 = gpu.corr_buf("ring level 2", cfg.ring * l2)?;
+        let patches = gpu.corr_buf("patch features", cfg.max_patches * 9 * cf)?;
         let ipatch = gpu.buf("context patches", cfg.max_patches * ci, None)?;
         let centres = gpu.buf("centres", 2 * cfg.max_new_patches, None)?;
 
@@ -400,7 +415,7 @@ impl GpuEngine {
             pyr_steps.push([a, b]);
         }
         let patch_g = gpu.step(
-            K::Patchify,
+            K::PatchifyG,
             [0; 16],
             &[&ring_l1, &centres, &patches],
             (0, 0, 0),
@@ -459,6 +474,21 @@ impl GpuEngine {
     /// The adapter this engine runs on.
     pub fn adapter(&self) -> &AdapterSummary {
         &self.gpu.summary
+    }
+
+    /// The precision the correlation data runs in: [`Precision::Fp16`] or [`Precision::Fp32`]
+    /// (never `Auto`: that is resolved when the engine opens the device).
+    pub fn corr_precision(&self) -> Precision {
+        if self.gpu.corr_f16 {
+            Precision::Fp16
+        } else {
+            Precision::Fp32
+        }
+    }
+
+    /// Device bytes of the correlation data: the ring's two pyramid levels and the patch store.
+    pub fn corr_bytes(&self) -> u64 {
+        self.ring_l1.size() + self.ring_l2.size() + self.patches.size()
     }
 
     /// Network sizes.
@@ -730,12 +760,33 @@ impl GpuEngine {
             return Err(GpuError::Config("patch range past the store".into()));
         }
         let enc = self.gpu.encoder();
-        self.gpu.finish_read(
+        if !self.gpu.corr_f16 {
+            return self.gpu.finish_read(
+                enc,
+                &self.staging,
+                &mut [(&self.patches, first * per, out)],
+                "reading patches",
+            );
+        }
+        if !(first * per).is_multiple_of(2) || !out.len().is_multiple_of(2) {
+            return Err(GpuError::Config(format!(
+                "fp16 patch read at {} values: offsets and lengths must be even",
+                first * per
+            )));
+        }
+        let mut half = std::mem::take(&mut self.host.half);
+        half.resize(out.len(), 0);
+        let r = self.gpu.finish_read(
             enc,
             &self.staging,
-            &mut [(&self.patches, first * per, out)],
+            &mut [(&self.patches, first * per, &mut half[..])],
             "reading patches",
-        )
+        );
+        for (o, &h) in out.iter_mut().zip(&half) {
+            *o = f16_to_f32(h);
+        }
+        self.host.half = half;
+        r
     }
 
     /// Writes host patches (`[n][3][3][dim_fnet]`) into the store at `first`.
@@ -746,11 +797,29 @@ impl GpuEngine {
         {
             return Err(GpuError::Config("patch range past the store".into()));
         }
+        if !self.gpu.corr_f16 {
+            self.gpu.upload(
+                &self.patches,
+                (first * per * 4) as u64,
+                bytemuck::cast_slice(patches),
+            );
+            return Ok(());
+        }
+        if !(first * per).is_multiple_of(2) || !patches.len().is_multiple_of(2) {
+            return Err(GpuError::Config(format!(
+                "fp16 patch load at {} values: offsets and lengths must be even",
+                first * per
+            )));
+        }
+        let mut half = std::mem::take(&mut self.host.half);
+        half.clear();
+        half.extend(patches.iter().map(|&x| f32_to_f16(x)));
         self.gpu.upload(
             &self.patches,
-            (first * per * 4) as u64,
-            bytemuck::cast_slice(patches),
+            (first * per * 2) as u64,
+            bytemuck::cast_slice(&half),
         );
+        self.host.half = half;
         Ok(())
     }
 

@@ -10,17 +10,21 @@
 //! * [`GpuFrontEnd`] is the tracker's [`FrontEnd`](pipeline::track::FrontEnd) on the GPU.
 //! * [`Backend`] and [`choose`] implement `--backend auto|cpu|gpu`.
 //!
-//! The kernels are fp32 (convolutions and Linear layers as tiled GEMMs in workgroup memory);
-//! [`AdapterSummary::shader_f16`] reports whether an fp16 path could run.
+//! The kernels are fp32 (convolutions and Linear layers as tiled GEMMs in workgroup memory),
+//! except that the correlation data (the ring's pyramid levels and the patch store) can be held
+//! in fp16 on adapters with `shader-f16` ([`Precision`]; products and sums stay f32), which
+//! halves its bytes; fp32 is the default. [`AdapterSummary::shader_f16`] reports whether the
+//! adapter offers it, [`GpuEngine::corr_precision`] which one an engine runs.
 
 pub mod bench;
 mod ctx;
 mod engine;
 mod frontend;
+mod half;
 mod shaders;
 mod weights;
 
-pub use ctx::{AdapterSummary, Traffic, probe_adapter};
+pub use ctx::{AdapterSummary, Precision, Traffic, probe_adapter};
 pub use engine::{GpuConfig, GpuEngine};
 pub use frontend::GpuFrontEnd;
 

@@ -1,5 +1,9 @@
 //! WGSL compute kernels. Every kernel reads its sizes from a 64-byte uniform `p` (four `vec4<u32>`
-//! at binding 0); storage buffers follow at bindings 1…. All tensors are f32.
+//! at binding 0); storage buffers follow at bindings 1…. All tensors are f32 except the
+//! correlation data (pyramid levels and matching patches), whose element type is the alias `st`:
+//! `f32`, or `f16` (with `enable f16;`) when the engine runs the correlation in fp16
+//! ([`Precision`](crate::Precision)). Values of type `st` are widened to f32 on load, so every
+//! sum accumulates in f32.
 
 /// Shared header: the parameter block and a finiteness test.
 pub(crate) const HEADER: &str = r#"
@@ -254,22 +258,22 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 /// a = (c, h, w, out_off).
 pub(crate) const PYR_L1: &str = r#"
 @group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(2) var<storage, read_write> y: array<st>;
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
   let c = p.a.x; let hw = p.a.y * p.a.z;
   let i = gid.x + gid.y * nw.x * 256u;
   if (i >= c * hw) { return; }
   let px = i / c; let ch = i % c;
-  y[p.a.w + i] = x[ch * hw + px];
+  y[p.a.w + i] = st(x[ch * hw + px]);
 }
 "#;
 
 /// Level 2: 4×4 average pool (stride 4, floor) of a channel-last level 1.
 /// a = (c, h, w, in_off), b = (out_off).
 pub(crate) const PYR_L2: &str = r#"
-@group(0) @binding(1) var<storage, read> x: array<f32>;
-@group(0) @binding(2) var<storage, read_write> y: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<st>;
+@group(0) @binding(2) var<storage, read_write> y: array<st>;
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
   let c = p.a.x; let w = p.a.z;
@@ -281,10 +285,10 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
   var s = 0.0;
   for (var dy = 0u; dy < 4u; dy++) {
     for (var dx = 0u; dx < 4u; dx++) {
-      s += x[p.a.w + ((4u * yy + dy) * w + 4u * xx + dx) * c + ch];
+      s += f32(x[p.a.w + ((4u * yy + dy) * w + 4u * xx + dx) * c + ch]);
     }
   }
-  y[p.b.x + i] = s * (1.0 / 16.0);
+  y[p.b.x + i] = st(s * (1.0 / 16.0));
 }
 "#;
 
@@ -293,14 +297,14 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
 /// (`out_cl = 1`) starting at `out_off`. a = (c, h, w, r), b = (m, src_cl, out_cl, src_off),
 /// c = (out_off).
 pub(crate) const PATCHIFY: &str = r#"
-@group(0) @binding(1) var<storage, read> src: array<f32>;
+@group(0) @binding(1) var<storage, read> src: array<st>;
 @group(0) @binding(2) var<storage, read> centres: array<f32>;
-@group(0) @binding(3) var<storage, read_write> y: array<f32>;
+@group(0) @binding(3) var<storage, read_write> y: array<st>;
 fn at(ch: u32, yy: i32, xx: i32) -> f32 {
   let c = p.a.x; let h = p.a.y; let w = p.a.z;
   if (yy < 0 || xx < 0 || yy >= i32(h) || xx >= i32(w)) { return 0.0; }
-  if (p.b.y != 0u) { return src[p.b.w + (u32(yy) * w + u32(xx)) * c + ch]; }
-  return src[p.b.w + (ch * h + u32(yy)) * w + u32(xx)];
+  if (p.b.y != 0u) { return f32(src[p.b.w + (u32(yy) * w + u32(xx)) * c + ch]); }
+  return f32(src[p.b.w + (ch * h + u32(yy)) * w + u32(xx)]);
 }
 @compute @workgroup_size(256)
 fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
@@ -320,7 +324,7 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
   let xx = i32(x0) - i32(r) + i32(b);
   let v = (1.0 - fy) * (1.0 - fx) * at(ch, yy, xx) + (1.0 - fy) * fx * at(ch, yy, xx + 1)
         + fy * (1.0 - fx) * at(ch, yy + 1, xx) + fy * fx * at(ch, yy + 1, xx + 1);
-  y[p.c.x + i] = v;
+  y[p.c.x + i] = st(v);
 }
 "#;
 
@@ -329,9 +333,9 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) 
 /// them bilinearly into the `[ox][oy][pr][pc][lvl]` layout.
 /// a = (c, h, w, edges), b = (slot_l1, slot_l2).
 pub(crate) const CORR: &str = r#"
-@group(0) @binding(1) var<storage, read> gmap: array<f32>;
-@group(0) @binding(2) var<storage, read> l1: array<f32>;
-@group(0) @binding(3) var<storage, read> l2: array<f32>;
+@group(0) @binding(1) var<storage, read> gmap: array<st>;
+@group(0) @binding(2) var<storage, read> l1: array<st>;
+@group(0) @binding(3) var<storage, read> l2: array<st>;
 @group(0) @binding(4) var<storage, read> edges: array<u32>;
 @group(0) @binding(5) var<storage, read> coords: array<f32>;
 @group(0) @binding(6) var<storage, read_write> out: array<f32>;
@@ -359,8 +363,8 @@ fn main(@builtin(local_invocation_id) l: vec3<u32>, @builtin(workgroup_id) g: ve
     if (lvl == 0u) { fb = frame * p.b.x + (u32(yy) * w + u32(xx)) * c; }
     else { fb = frame * p.b.y + (u32(yy) * w + u32(xx)) * c; }
     for (var k = 0u; k < c; k++) {
-      if (lvl == 0u) { v = fma(gmap[gb + k], l1[fb + k], v); }
-      else { v = fma(gmap[gb + k], l2[fb + k], v); }
+      if (lvl == 0u) { v = fma(f32(gmap[gb + k]), f32(l1[fb + k]), v); }
+      else { v = fma(f32(gmap[gb + k]), f32(l2[fb + k]), v); }
     }
   }
   taps[l.x] = v;
@@ -382,8 +386,8 @@ fn main(@builtin(local_invocation_id) l: vec3<u32>, @builtin(workgroup_id) g: ve
 /// Radius-0 correlation on level 1 (block matching, network.md §6.5): `out[e][p]`.
 /// a = (c, h, w, edges), b = (slot_l1).
 pub(crate) const CORR_R0: &str = r#"
-@group(0) @binding(1) var<storage, read> gmap: array<f32>;
-@group(0) @binding(2) var<storage, read> l1: array<f32>;
+@group(0) @binding(1) var<storage, read> gmap: array<st>;
+@group(0) @binding(2) var<storage, read> l1: array<st>;
 @group(0) @binding(3) var<storage, read> edges: array<u32>;
 @group(0) @binding(4) var<storage, read> coords: array<f32>;
 @group(0) @binding(5) var<storage, read_write> out: array<f32>;
@@ -392,7 +396,7 @@ fn tap(gb: u32, frame: u32, yy: i32, xx: i32) -> f32 {
   if (yy < 0 || xx < 0 || yy >= i32(h) || xx >= i32(w)) { return 0.0; }
   let fb = frame * p.b.x + (u32(yy) * w + u32(xx)) * c;
   var v = 0.0;
-  for (var k = 0u; k < c; k++) { v = fma(gmap[gb + k], l1[fb + k], v); }
+  for (var k = 0u; k < c; k++) { v = fma(f32(gmap[gb + k]), f32(l1[fb + k]), v); }
   return v;
 }
 @compute @workgroup_size(64)
