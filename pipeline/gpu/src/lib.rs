@@ -114,8 +114,12 @@ pub fn choose(backend: Backend, sd: &StateDict, cfg: GpuConfig) -> Result<Choice
         GpuEngine::new(sd, cfg).map(|g| {
             let a = g.adapter();
             let note = format!(
-                "network on the GPU: {} ({}, {}, {})",
-                a.name, a.backend, a.device_type, a.driver
+                "network on the GPU: {} ({}, {}, {}), correlation data in {}",
+                a.name,
+                a.backend,
+                a.device_type,
+                a.driver,
+                g.corr_precision()
             );
             Choice { gpu: Some(g), note }
         })
