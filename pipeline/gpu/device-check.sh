@@ -12,7 +12,9 @@
 #        run(command = "bash pipeline/gpu/device-check.sh run", carry = [".gpu-check"],
 #            timeout_s = 540)
 #      Everything it writes lands under $OUT: adapter.txt (nvidia-smi, the adapter wgpu opens),
-#      parity.log, frontend.log, gpu_track.log (the test binaries' output), bench.json
+#      parity.log, frontend.log, fp16.log, gpu_track.log (the test binaries' output),
+#      corr_fp16.txt (fp16 against fp32 correlation data: bytes and ms, at 640×480 with a
+#      12-frame ring and with the tracker's 32-frame ring), bench.json
 #      (`sdevo bench --backend both --size both --json`, 640×480: machine, adapter, driver,
 #      shader-f16, per-module ms), summary.txt. About 4–6
 #      minutes on an H100 (the CPU side of the benchmark and the CPU tracker run dominate).
@@ -27,14 +29,16 @@ pack() {
   set -e
   local target="${CARGO_TARGET_DIR:-target}"
   cargo build --release --bin sdevo
+  cargo build --release -p pipeline-gpu --example corr_fp16
   # The test binaries: cargo prints their paths as JSON (one "executable" per test target).
   local list
-  list=$(cargo test --release --no-run --message-format=json -p pipeline-gpu --test parity --test frontend 2>/dev/null;
+  list=$(cargo test --release --no-run --message-format=json -p pipeline-gpu --test parity --test frontend --test fp16 2>/dev/null;
          cargo test --release --no-run --message-format=json --test gpu_track 2>/dev/null)
   mkdir -p "$PACK"
-  rm -rf "$PACK"/*.bin "$PACK"/sdevo "$PACK"/out
+  rm -rf "$PACK"/*.bin "$PACK"/sdevo "$PACK"/corr_fp16 "$PACK"/out
   strip -o "$PACK/sdevo" "$target/release/sdevo"
-  for name in parity frontend gpu_track; do
+  strip -o "$PACK/corr_fp16" "$target/release/examples/corr_fp16"
+  for name in parity frontend fp16 gpu_track; do
     local exe
     exe=$(printf '%s\n' "$list" | grep '"executable":"[^"]*/'"$name"'-[0-9a-f]*"' |
           sed 's/.*"executable":"\([^"]*\)".*/\1/' | tail -n 1)
@@ -58,7 +62,7 @@ pack() {
 run() {
   local out="${OUT:-$PACK/out}"
   mkdir -p "$out"
-  for f in sdevo parity.bin frontend.bin gpu_track.bin; do
+  for f in sdevo corr_fp16 parity.bin frontend.bin fp16.bin gpu_track.bin; do
     [ -x "$PACK/$f" ] || { echo "$PACK/$f missing: run '$0 pack' first" >&2; exit 1; }
   done
   if ! ldconfig -p | grep -q 'libvulkan\.so\.1'; then
@@ -78,12 +82,24 @@ run() {
     "$sdevo" --version
   } >"$out/adapter.txt" 2>&1
   # Parity tests: the network modules, the tracker's front end, the whole tracker.
-  for t in parity frontend gpu_track; do
+  for t in parity frontend fp16 gpu_track; do
     local t0=$SECONDS
     SDEVO_BIN="$sdevo" timeout 300 "$PACK/$t.bin" --nocapture --test-threads 1 >"$out/$t.log" 2>&1
     local rc=$?
     echo "$t: exit $rc, $((SECONDS - t0)) s" | tee -a "$out/summary.txt"
     [ $rc -eq 0 ] || status=1
+  done
+  # fp16 against fp32 correlation data (an adapter without shader-f16 says so and exits 1).
+  for a in "480 640 1000 12 7" "480 640 2600 32 7"; do
+    # shellcheck disable=SC2086
+    local crc
+    {
+      echo "corr_fp16 $a"
+      timeout 120 "$PACK/corr_fp16" $a 2>&1 | grep -v XDG_RUNTIME_DIR
+      crc=${PIPESTATUS[0]}
+    } >>"$out/corr_fp16.txt"
+    # Informative only (a ring past the adapter's binding limit is an error, not a failure).
+    echo "corr_fp16 $a: exit $crc" | tee -a "$out/summary.txt"
   done
   # Per-module milliseconds on both backends, official and lite sizes.
   # shellcheck disable=SC2086
