@@ -249,6 +249,7 @@ mod cache {
     use anyhow::{Context, Result, bail};
     use calib::StereoMaps;
     use events::{CameraId, Event};
+    use pipeline::net::f32_to_f16;
     use pipeline::voxel::{BINS, DEFAULT_DURATION_US, RectifiedEvent, VoxelGrid};
     use serde_json::json;
     use sim::{CameraPreset, Rng, SceneOptions, SimConfig, Simulator};
@@ -335,41 +336,6 @@ mod cache {
             ..SimConfig::default()
         };
         Ok(Plan { config })
-    }
-
-    /// IEEE binary16 bits of `v`, rounded to nearest even (overflow → ±inf, NaN kept).
-    pub fn f32_to_f16(v: f32) -> u16 {
-        let b = v.to_bits();
-        let sign = ((b >> 16) & 0x8000) as u16;
-        let exp = ((b >> 23) & 0xff) as i32;
-        let man = b & 0x7f_ffff;
-        if exp == 0xff {
-            return sign | 0x7c00 | if man != 0 { 0x200 } else { 0 };
-        }
-        let e = exp - 127 + 15;
-        if e >= 0x1f {
-            return sign | 0x7c00;
-        }
-        if e <= 0 {
-            if e < -10 {
-                return sign;
-            }
-            let m = man | 0x80_0000;
-            let shift = (14 - e) as u32;
-            let half = 1u32 << (shift - 1);
-            let rest = m & ((1u32 << shift) - 1);
-            let mut r = m >> shift;
-            if rest > half || (rest == half && r & 1 == 1) {
-                r += 1;
-            }
-            return sign | r as u16;
-        }
-        let mut r = ((e as u32) << 10) | (man >> 13);
-        let rest = man & 0x1fff;
-        if rest > 0x1000 || (rest == 0x1000 && r & 1 == 1) {
-            r += 1; // may carry into the exponent, which is the correct rounding
-        }
-        sign | r as u16
     }
 
     fn le_bytes_f16(v: &[u16]) -> Vec<u8> {
@@ -628,34 +594,5 @@ mod cache {
             );
         }
         Ok(())
-    }
-
-    #[cfg(test)]
-    mod tests {
-        use super::f32_to_f16;
-        use pipeline::net::f16_to_f32;
-
-        #[test]
-        fn f16_conversion_rounds_to_nearest_even_and_round_trips() {
-            for v in [
-                0.0f32, -0.0, 1.0, -2.5, 65504.0, 6.1e-5, 5.96e-8, 1e-9, 3.3, -7.25e-3,
-            ] {
-                let back = f16_to_f32(f32_to_f16(v));
-                let tol = (v.abs() * 1e-3).max(6e-8);
-                assert!((back - v).abs() <= tol, "{v} -> {back}");
-            }
-            assert_eq!(f32_to_f16(1.0), 0x3c00);
-            assert_eq!(f32_to_f16(1e6), 0x7c00);
-            assert_eq!(f32_to_f16(-1e6), 0xfc00);
-            assert!(f16_to_f32(f32_to_f16(f32::NAN)).is_nan());
-            // 1 + 2^-11 is exactly half-way between 1 and the next f16: ties go to even (1.0).
-            assert_eq!(f32_to_f16(1.0 + 2f32.powi(-11)), 0x3c00);
-            assert_eq!(f32_to_f16(1.0 + 3.0 * 2f32.powi(-11)), 0x3c02);
-            // Every f16 bit pattern (finite) converts back to itself.
-            for bits in 0u16..0x7c00 {
-                assert_eq!(f32_to_f16(f16_to_f32(bits)), bits, "{bits:#x}");
-                assert_eq!(f32_to_f16(f16_to_f32(bits | 0x8000)), bits | 0x8000);
-            }
-        }
     }
 }

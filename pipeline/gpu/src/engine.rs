@@ -7,8 +7,8 @@ use pipeline::net::{
 
 use crate::GpuError;
 use crate::ctx::{AdapterSummary, Gpu, K, Precision, Step, Traffic, grid};
-use crate::half::{f16_to_f32, f32_to_f16};
 use crate::weights::{ConvW, EncoderW, LinW, LnW, NetW};
+use pipeline::net::{f16_to_f32, f32_to_f16};
 
 /// Sizes the engine allocates for, once, at construction.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]

@@ -20,7 +20,6 @@ pub mod bench;
 mod ctx;
 mod engine;
 mod frontend;
-mod half;
 mod shaders;
 mod weights;
 

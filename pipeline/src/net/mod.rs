@@ -27,7 +27,8 @@ pub use gemm::Threads;
 pub use model::{DevoNet, FrameFeatures, FrameScratch, NetDims, NetInfo};
 pub use select::{FixedUniforms, PatchSelector, SelectError, SplitMix64, Uniforms};
 pub use tensors::{
-    DType, SourceFormat, StateDict, Tensor, f16_to_f32, read_safetensors, write_safetensors,
+    DType, SourceFormat, StateDict, Tensor, f16_to_f32, f32_to_f16, read_safetensors,
+    write_safetensors,
 };
 pub use update::{Edges, UpdateOut, UpdateScratch, UpdateWeights, neighbors};
 
