@@ -8,7 +8,7 @@ use std::path::Path;
 
 #[path = "common/cli.rs"]
 mod cli;
-use cli::{sdevo, text, tmp};
+use cli::{read_tum, sdevo, text, tmp};
 
 fn data(rel: &str) -> String {
     Path::new(env!("CARGO_MANIFEST_DIR"))
@@ -20,23 +20,6 @@ fn data(rel: &str) -> String {
 
 fn weights() -> String {
     data("tests/data/net/small.safetensors")
-}
-
-/// Parses a TUM file: (t, 7 numbers) per non-comment line.
-fn read_tum(p: &Path) -> Vec<[f64; 8]> {
-    std::fs::read_to_string(p)
-        .expect("trajectory file")
-        .lines()
-        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-        .map(|l| {
-            let v: Vec<f64> = l
-                .split_whitespace()
-                .map(|x| x.parse().expect("number"))
-                .collect();
-            assert_eq!(v.len(), 8, "TUM line {l:?}");
-            [v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]]
-        })
-        .collect()
 }
 
 #[test]

@@ -27,18 +27,9 @@ fn sdevo(args: &[&str]) -> std::process::Output {
 type Poses = Vec<(f64, [f64; 3], [f64; 4])>;
 
 fn read_tum(p: &Path) -> Poses {
-    std::fs::read_to_string(p)
-        .expect("trajectory file")
-        .lines()
-        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
-        .map(|l| {
-            let v: Vec<f64> = l
-                .split_whitespace()
-                .map(|x| x.parse().expect("number"))
-                .collect();
-            assert_eq!(v.len(), 8, "TUM line {l:?}");
-            (v[0], [v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]])
-        })
+    cli::read_tum(p)
+        .into_iter()
+        .map(|v| (v[0], [v[1], v[2], v[3]], [v[4], v[5], v[6], v[7]]))
         .collect()
 }
 

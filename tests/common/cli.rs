@@ -2,7 +2,7 @@
 //! temporary folder, and the combined output. Included with `#[path = "common/cli.rs"] mod cli;`.
 #![allow(dead_code)]
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
 
 /// Runs the `sdevo` binary of this build with `args`.
@@ -49,4 +49,21 @@ pub fn sim_recording(name: &str) -> PathBuf {
     ]);
     assert!(o.status.success(), "{}", text(&o));
     out
+}
+
+/// A TUM trajectory file: `[t, tx, ty, tz, qx, qy, qz, qw]` per non-comment line.
+pub fn read_tum(p: &Path) -> Vec<[f64; 8]> {
+    std::fs::read_to_string(p)
+        .unwrap_or_else(|e| panic!("trajectory file {}: {e}", p.display()))
+        .lines()
+        .filter(|l| !l.starts_with('#') && !l.trim().is_empty())
+        .map(|l| {
+            let v: Vec<f64> = l
+                .split_whitespace()
+                .map(|x| x.parse().expect("number"))
+                .collect();
+            assert_eq!(v.len(), 8, "TUM line {l:?}");
+            [v[0], v[1], v[2], v[3], v[4], v[5], v[6], v[7]]
+        })
+        .collect()
 }
