@@ -156,8 +156,9 @@ impl Evt3Decoder {
     ///
     /// The hot loop keeps the whole state in locals (registers) and matches on the word type;
     /// an ADDR_X word writes its event into the next free slot and moves the slot index on only
-    /// when it is an in-sensor event of a CD row (no second branch), vector words walk their set
-    /// bits. Measured against a fully branch-free loop (type selects by masks): that needed
+    /// when it is an in-sensor event of a CD row (a second branch, taken only for a dropped
+    /// event, counts it), vector words walk their set bits. No slot write is bounds-checked: each
+    /// word emits at most 12 events and `spare` has 12 slots per word. Measured against a fully branch-free loop (type selects by masks): that needed
     /// about three times the instructions per word and was slower on the real files, whose word
     /// patterns (ADDR_X, TIME_LOW, ADDR_Y, ...) the branch predictor learns. Triggers and vectors
     /// that reach past the sensor go to [`Evt3Decoder::rare`], out of line.
@@ -213,14 +214,22 @@ impl Evt3Decoder {
             match kind as u16 {
                 ty::ADDR_X => {
                     // x | y << 16 | polarity bit (w's bit 11) << 32.
+                    // SAFETY: every word moves `n` on by at most 12, so before word `j` (from 0)
+                    // `n <= 12 j < 12 words.len() == spare.len()`.
+                    debug_assert!(n < spare.len());
                     put(
-                        &mut spare[n],
+                        unsafe { spare.get_unchecked_mut(n) },
                         t,
                         y_hi | x as u64 | ((w & 0x800) as u64) << 21,
                     );
                     let keep = row_ok & (x < lim.w);
                     n += keep as usize;
-                    errors += (cd_row & !keep) as u64;
+                    // A branch, not a branch-free add: the counter lives on the stack (the loop
+                    // is short of registers) and an add to it per event chains every ADDR_X
+                    // word to the previous one through memory. Dropped events are rare.
+                    if !keep {
+                        errors += cd_row as u64;
+                    }
                 }
                 ty::ADDR_Y => {
                     y = x;
@@ -254,10 +263,15 @@ impl Evt3Decoder {
                         // there is no branch per event and no loop whose length follows the
                         // mask. Slots past the final index are overwritten later or lie past
                         // the batch's length.
-                        let slots: &mut [_; MAX_EVENTS_PER_WORD] = (&mut spare
-                            [n..n + MAX_EVENTS_PER_WORD])
-                            .try_into()
-                            .expect("12 slots");
+                        // SAFETY: as for ADDR_X, `n + 12 <= 12 (j + 1) <= spare.len()` before
+                        // word `j`, so the 12 slots are inside `spare`.
+                        debug_assert!(n + MAX_EVENTS_PER_WORD <= spare.len());
+                        let slots: &mut [_; MAX_EVENTS_PER_WORD] = unsafe {
+                            &mut *spare
+                                .as_mut_ptr()
+                                .add(n)
+                                .cast::<[MaybeUninit<Event>; MAX_EVENTS_PER_WORD]>()
+                        };
                         // A slot that is kept has x = x_base + i < x_base + span <= 2^16, so
                         // adding i to the word never carries out of the x field.
                         let hi = y_hi | hi_word(x_base as u32, 0, vec.polarity.bit() as u32);
