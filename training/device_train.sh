@@ -16,12 +16,12 @@
 #     (training/eval_weights.py --validation) on the CPU;
 #  4. leaves under $OUT: lite.safetensors, official.safetensors, {lite,official}_history.csv,
 #     {lite,official}_curves.png, log.txt (7 files; the device tool returns at most 8).
-# Checking here (no GPU): DEVICE=cpu MINUTES=0.5 OUT=/tmp/out sh training/device_train.sh
+# Checking here (no GPU): DEVICE=cpu MINUTES=0.5 OUT=$(mktemp -d) sh training/device_train.sh
 set -u
 MINUTES=${MINUTES:-5.5}
 DEVICE=${DEVICE:-cuda}
 OUT=${OUT:?the device tool sets OUT}
-WORK=${WORK:-/tmp/sdevo-train}
+WORK=${WORK:-$(mktemp -d)}
 PY=${PY:-python3}
 LOG="$OUT/log.txt"
 mkdir -p "$OUT" "$WORK"
