@@ -5,7 +5,6 @@
 //! Skips with a message when the shared data is absent.
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use events::{CameraId, EventBatch};
@@ -33,27 +32,9 @@ fn ours(mut d: impl Decoder, data: &[u8], batch: &mut EventBatch) -> usize {
     batch.events.len()
 }
 
-/// CPU time of the calling thread: on the shared, loaded machine a descheduled bench thread
-/// does not count, so ours and the peers are compared on the work they did.
-fn thread_cpu() -> Duration {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "CLOCK_THREAD_CPUTIME_ID unavailable");
-    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
-}
-
-/// Runs `f` `iters` times and returns the thread CPU time it took.
-fn cpu_time(iters: u64, mut f: impl FnMut() -> usize) -> Duration {
-    let t0 = thread_cpu();
-    for _ in 0..iters {
-        black_box(f());
-    }
-    thread_cpu() - t0
-}
+#[path = "../../../tests/common/cpu_clock.rs"]
+mod cpu_clock;
+use cpu_clock::cpu_time;
 
 /// Piece size of the streaming shape: 4 KiB of words (at most 24 Ki events), so the output of
 /// every decoder stays in the core's L2 cache as it does when the USB and replay paths decode

@@ -6,7 +6,6 @@
 //! skipped with a message. Times are the bench thread's CPU time.
 
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use recording::inspect;
@@ -22,27 +21,9 @@ fn bundled(rel: &str) -> PathBuf {
         .join(rel)
 }
 
-/// CPU time of the calling thread (user and system: the file reads count): on the shared,
-/// loaded machine a descheduled bench thread does not count against either reader.
-fn thread_cpu() -> Duration {
-    let mut ts = libc::timespec {
-        tv_sec: 0,
-        tv_nsec: 0,
-    };
-    // SAFETY: `ts` is a valid, writable timespec.
-    let rc = unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
-    assert_eq!(rc, 0, "CLOCK_THREAD_CPUTIME_ID unavailable");
-    Duration::new(ts.tv_sec as u64, ts.tv_nsec as u32)
-}
-
-/// Runs `f` `iters` times and returns the thread CPU time it took.
-fn cpu_time(iters: u64, mut f: impl FnMut() -> u64) -> Duration {
-    let t0 = thread_cpu();
-    for _ in 0..iters {
-        black_box(f());
-    }
-    thread_cpu() - t0
-}
+#[path = "../../../tests/common/cpu_clock.rs"]
+mod cpu_clock;
+use cpu_clock::cpu_time;
 
 fn events_of(p: &Path) -> u64 {
     let s = inspect(p, false, |_| {}).expect("readable");
