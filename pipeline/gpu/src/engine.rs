@@ -1112,14 +1112,7 @@ impl GpuEngine {
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), GpuError> {
-        if corr_edges.len() != edges.len() {
-            return Err(GpuError::Net(NetError::EdgeShape {
-                what: "corr_edges",
-                len: corr_edges.len(),
-                edges: edges.len(),
-                per_edge: 1,
-            }));
-        }
+        check_corr_edges(corr_edges, &edges)?;
         let e = self.prepare_update(net, Some(inp), edges, delta, weight, None)?;
         if e == 0 {
             return Ok(());
@@ -1141,14 +1134,7 @@ impl GpuEngine {
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), GpuError> {
-        if corr_edges.len() != edges.len() {
-            return Err(GpuError::Net(NetError::EdgeShape {
-                what: "corr_edges",
-                len: corr_edges.len(),
-                edges: edges.len(),
-                per_edge: 1,
-            }));
-        }
+        check_corr_edges(corr_edges, &edges)?;
         let e = self.prepare_update(net, None, edges, delta, weight, None)?;
         if e == 0 {
             return Ok(());
@@ -1367,4 +1353,17 @@ impl UpdateRes {
             staging,
         })
     }
+}
+
+/// `corr_edges` must describe the update's edges one for one.
+fn check_corr_edges(corr_edges: &[CorrEdge], edges: &Edges<'_>) -> Result<(), GpuError> {
+    if corr_edges.len() != edges.len() {
+        return Err(GpuError::Net(NetError::EdgeShape {
+            what: "corr_edges",
+            len: corr_edges.len(),
+            edges: edges.len(),
+            per_edge: 1,
+        }));
+    }
+    Ok(())
 }
