@@ -12,10 +12,7 @@ cargo build --release -p sdevo
 rm -rf .device/pack
 mkdir -p .device/pack/lib
 strip -o .device/pack/sdevo "$TARGET/release/sdevo"
-# The C runtime of the device's own system is newer than ours and stays; the rest travels.
-ldd "$TARGET/release/sdevo" | awk '/=>/ {print $3}' \
-    | grep -v -E '/(libc|libm|libgcc_s|libresolv|libpthread|libdl|librt)\.so' \
-    | while read -r lib; do cp -L "$lib" .device/pack/lib/; done
+training/bundle_libs.sh "$TARGET/release/sdevo" .device/pack/lib
 tar -C .device/pack -cJf .device/sdevo-pack.tar.xz .
 rm -rf .device/pack
 grep -qx '/.device/' .git/info/exclude 2>/dev/null || echo '/.device/' >> .git/info/exclude

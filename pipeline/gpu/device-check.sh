@@ -6,8 +6,10 @@
 #      Vulkan loader package):
 #        echo /.gpu-check/ >> .git/info/exclude     # once per checkout
 #        pipeline/gpu/device-check.sh pack
-#      builds the release `sdevo` and the GPU test binaries, strips them into .gpu-check/ and
-#      downloads the Vulkan loader (libvulkan1) there; prints the size (must stay under 64 MiB).
+#      builds the release `sdevo` and the GPU test binaries, strips them into one archive
+#      .gpu-check/bundle.tar.xz with sdevo's shared libraries (training/bundle_libs.sh) and
+#      downloads the Vulkan loader (libvulkan1) there; prints the size (with the tree it must
+#      stay under 64 MiB).
 #   2. On the device machine, with the device tool:
 #        run(command = "bash pipeline/gpu/device-check.sh run", carry = [".gpu-check"],
 #            timeout_s = 540)
@@ -35,16 +37,23 @@ pack() {
   list=$(cargo test --release --no-run --message-format=json -p pipeline-gpu --test parity --test frontend --test fp16 2>/dev/null;
          cargo test --release --no-run --message-format=json --test gpu_track 2>/dev/null)
   mkdir -p "$PACK"
-  rm -rf "$PACK"/*.bin "$PACK"/sdevo "$PACK"/corr_fp16 "$PACK"/out
-  strip -o "$PACK/sdevo" "$target/release/sdevo"
-  strip -o "$PACK/corr_fp16" "$target/release/examples/corr_fp16"
+  rm -rf "$PACK"/*.bin "$PACK"/sdevo "$PACK"/corr_fp16 "$PACK"/sdevo-libs.tar.xz "$PACK"/out "$PACK"/bundle.tar.xz
+  # The binaries and sdevo's shared libraries (HDF5 and what it pulls in: the device image
+  # lacks them) travel as one xz archive (≈ 49 MB raw would not fit beside the tree).
+  local stage
+  stage=$(mktemp -d)
+  strip -o "$stage/sdevo" "$target/release/sdevo"
+  training/bundle_libs.sh "$target/release/sdevo" "$stage/lib"
+  strip -o "$stage/corr_fp16" "$target/release/examples/corr_fp16"
   for name in parity frontend fp16 gpu_track; do
     local exe
     exe=$(printf '%s\n' "$list" | grep '"executable":"[^"]*/'"$name"'-[0-9a-f]*"' |
           sed 's/.*"executable":"\([^"]*\)".*/\1/' | tail -n 1)
     [ -n "$exe" ] || { echo "no test binary for $name" >&2; exit 1; }
-    strip -o "$PACK/$name.bin" "$exe"
+    strip -o "$stage/$name.bin" "$exe"
   done
+  tar -C "$stage" -cJf "$PACK/bundle.tar.xz" .
+  rm -rf "$stage"
   # The Vulkan loader, for a machine without one (unpacked there only when missing).
   if ! ls "$PACK"/libvulkan1_*.deb >/dev/null 2>&1; then
     (cd "$PACK" && apt-get -oAPT::Architecture=amd64 download libvulkan1) ||
@@ -62,9 +71,13 @@ pack() {
 run() {
   local out="${OUT:-$PACK/out}"
   mkdir -p "$out"
+  local bin
+  bin=$(mktemp -d)
+  tar -C "$bin" -xJf "$PACK/bundle.tar.xz" || { echo "$PACK/bundle.tar.xz missing: run '$0 pack' first" >&2; exit 1; }
   for f in sdevo corr_fp16 parity.bin frontend.bin fp16.bin gpu_track.bin; do
-    [ -x "$PACK/$f" ] || { echo "$PACK/$f missing: run '$0 pack' first" >&2; exit 1; }
+    [ -x "$bin/$f" ] || { echo "$f missing from $PACK/bundle.tar.xz: run '$0 pack' again" >&2; exit 1; }
   done
+  export LD_LIBRARY_PATH="$bin/lib${LD_LIBRARY_PATH:+:$LD_LIBRARY_PATH}"
   if ! ldconfig -p | grep -q 'libvulkan\.so\.1'; then
     for f in "$PACK"/*.deb; do [ -e "$f" ] && dpkg -x "$f" /; done
     ldconfig
@@ -74,7 +87,7 @@ run() {
   if [ -z "${VK_DRIVER_FILES:-}" ] && [ -f "$icd" ]; then
     export VK_DRIVER_FILES="$icd"
   fi
-  local sdevo="$PWD/$PACK/sdevo"
+  local sdevo="$bin/sdevo"
   local status=0
   {
     date -u
@@ -84,7 +97,7 @@ run() {
   # Parity tests: the network modules, the tracker's front end, the whole tracker.
   for t in parity frontend fp16 gpu_track; do
     local t0=$SECONDS
-    SDEVO_BIN="$sdevo" timeout 300 "$PACK/$t.bin" --nocapture --test-threads 1 >"$out/$t.log" 2>&1
+    SDEVO_BIN="$sdevo" timeout 300 "$bin/$t.bin" --nocapture --test-threads 1 >"$out/$t.log" 2>&1
     local rc=$?
     echo "$t: exit $rc, $((SECONDS - t0)) s" | tee -a "$out/summary.txt"
     [ $rc -eq 0 ] || status=1
@@ -95,7 +108,7 @@ run() {
     local crc
     {
       echo "corr_fp16 $a"
-      timeout 120 "$PACK/corr_fp16" $a 2>&1 | grep -v XDG_RUNTIME_DIR
+      timeout 120 "$bin/corr_fp16" $a 2>&1 | grep -v XDG_RUNTIME_DIR
       crc=${PIPESTATUS[0]}
     } >>"$out/corr_fp16.txt"
     # Informative only (a ring past the adapter's binding limit is an error, not a failure).
