@@ -124,6 +124,9 @@ pub struct TrackerConfig {
     pub motion_probe_thresh: f64,
     /// Gauss–Newton iterations per `update()` (2).
     pub ba_iterations: usize,
+    /// `update()` calls per frame once initialised (1, as DPVO/DEVO; more give the update
+    /// operator more recurrent steps on the newest edges at proportional cost).
+    pub updates_per_frame: usize,
     /// β of the keyframe flow blend (0.5).
     pub keyframe_flow_beta: f64,
     /// Stereo row weighting (quirk 1): `doubled_y` (reference) or `per_axis`.
@@ -186,6 +189,7 @@ impl Default for TrackerConfig {
             init_updates: 5,
             motion_probe_thresh: 2.0,
             ba_iterations: 2,
+            updates_per_frame: 1,
             keyframe_flow_beta: 0.5,
             stereo_weighting: StereoWeightingKey::DoubledY,
             jacobian_gate: JacobianGateKey::WholeRow,
@@ -320,6 +324,13 @@ impl TrackerConfig {
         if self.init_updates == 0 {
             return bad("init_updates", "0".into(), "at least 1");
         }
+        if !(1..=16).contains(&self.updates_per_frame) {
+            return bad(
+                "updates_per_frame",
+                self.updates_per_frame.to_string(),
+                "1..=16",
+            );
+        }
         if !(0.0..=1.0).contains(&self.first_frame_min_nonzero) {
             return bad(
                 "first_frame_min_nonzero",
@@ -452,5 +463,12 @@ mod tests {
             ..TrackerConfig::default()
         };
         assert_eq!(bad.validate().unwrap_err().key, "patches_per_frame");
+        for n in [0, 17] {
+            let bad = TrackerConfig {
+                updates_per_frame: n,
+                ..TrackerConfig::default()
+            };
+            assert_eq!(bad.validate().unwrap_err().key, "updates_per_frame");
+        }
     }
 }

@@ -608,7 +608,12 @@ impl<F: FrontEnd> Tracker<F> {
                 }
             }
         } else if self.initialised {
-            result = self.update(n - 1, &mut report, &mut ba_us);
+            for _ in 0..self.cfg.updates_per_frame {
+                result = self.update(n - 1, &mut report, &mut ba_us);
+                if result.is_err() {
+                    break;
+                }
+            }
             if result.is_ok() {
                 self.keyframe();
             }
