@@ -45,6 +45,13 @@ fn main() {
         .collect();
     let mut s = FrameScratch::new(threads);
     let mut o = Vec::new();
+    // The stride-1 3×3 convolutions as Winograd F(4×4, 3×3) (the default on AVX-512) and, in
+    // the same process, as the direct kernel (`*_direct`).
+    let wino = pipeline::net::winograd_enabled();
+    pipeline::net::set_winograd(false);
+    let fnet_direct = best(reps, || net.run_fnet(&v, h, w, &mut s, &mut o).unwrap());
+    let inet_direct = best(reps, || net.run_inet(&v, h, w, &mut s, &mut o).unwrap());
+    pipeline::net::set_winograd(wino);
     let fnet = best(reps, || net.run_fnet(&v, h, w, &mut s, &mut o).unwrap());
     let inet = best(reps, || net.run_inet(&v, h, w, &mut s, &mut o).unwrap());
     let scorer = best(reps, || net.run_scorer(&v, h, w, &mut s, &mut o).unwrap());
@@ -155,7 +162,8 @@ fn main() {
         )
     });
     println!(
-        "{{\"fnet_640x480\": {fnet}, \"inet_640x480\": {inet}, \"scorer_640x480\": {scorer}, \
+        "{{\"fnet_640x480\": {fnet}, \"inet_640x480\": {inet}, \"fnet_640x480_direct\": {fnet_direct}, \
+         \"inet_640x480_direct\": {inet_direct}, \"scorer_640x480\": {scorer}, \
          \"update_1000_edges\": {update}, \"update_1000_edges_dense\": {update_dense}, \"corr_1000_edges\": {corr}, \"gemm_1024\": {gemm}}}"
     );
 }

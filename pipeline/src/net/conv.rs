@@ -4,6 +4,7 @@
 //! Layout everywhere: planar `[channel][row][col]` f32, batch 1.
 
 use super::gemm::{Threads, gemm_rm};
+use super::winograd;
 
 /// Target size of one im2col tile in f32 values (512 KiB): small enough to stay in a core's L2
 /// together with the GEMM's packed panels, large enough that faer's per-call overhead is noise.
@@ -30,6 +31,8 @@ pub struct Conv2d {
     packed: Vec<f32>,
     /// For the AVX-512 kernel ([`Conv2d::is_wide`]): weights as `[cout/8][cin·k·k][8]`.
     packed8: Vec<f32>,
+    /// For the Winograd path ([`Conv2d::is_winograd`]): transformed weights `[36][cout/8][cin][8]`.
+    pub(crate) wino: Vec<f32>,
 }
 
 /// What the pass after each GEMM tile does besides adding the bias.
@@ -89,6 +92,7 @@ impl Conv2d {
             bias,
             packed: Vec::new(),
             packed8: Vec::new(),
+            wino: Vec::new(),
         };
         if c.is_direct() {
             let (kk, lanes) = (cin * k * k, direct_lanes(cout));
@@ -108,6 +112,9 @@ impl Conv2d {
                 }
             }
         }
+        if c.is_winograd() {
+            c.wino = winograd::transform_weights(&c.weight, cout, cin);
+        }
         c
     }
 
@@ -118,6 +125,7 @@ impl Conv2d {
             .chain(self.bias.iter_mut())
             .chain(self.packed.iter_mut())
             .chain(self.packed8.iter_mut())
+            .chain(self.wino.iter_mut())
             .for_each(|v| *v *= s);
     }
 
@@ -152,12 +160,31 @@ impl Conv2d {
     /// a direct (implicit-GEMM) kernel on a zero-padded copy of the input. Reading input rows
     /// in place needs no im2col, and its 8-channel × 32-pixel register tile keeps both FMA
     /// ports busy (faer's GEMM reaches ~70 GFLOP/s on the 32-channel shapes, this ~100+).
+    ///
+    /// Pointwise convolutions (stride 1, or a strided 1×1 without padding, run on a subsampled
+    /// copy of the input) use the same kernel with `k = 1`: faer's GEMM reaches only ~45 GFLOP/s
+    /// on their short (`cin` = 32 or 64) reductions over strided pixel bands.
     fn is_wide(&self) -> bool {
-        self.stride == 1
-            && self.k > 1
+        (self.stride == 1 || (self.k == 1 && self.pad == 0))
             && self.cout >= 16
             && self.cout.is_multiple_of(8)
             && has_avx512()
+    }
+
+    /// 3×3 stride-1 convolutions the AVX-512 kernel would run, with ≥ 8 input channels: these
+    /// can run as Winograd F(4×4, 3×3) (`winograd.rs`), 4× fewer multiplies.
+    fn is_winograd(&self) -> bool {
+        self.is_wide() && self.k == 3 && self.cin >= 8
+    }
+
+    /// The Winograd geometry when this convolution runs as Winograd for an `h × w` input: it is
+    /// eligible, `allow` (the switch [`winograd::set_winograd`]) is on and the output is not
+    /// empty.
+    fn winograd_geom_if(&self, h: usize, w: usize, allow: bool) -> Option<winograd::Geom> {
+        if self.wino.is_empty() || !allow {
+            return None;
+        }
+        winograd::Geom::new(h, w, self.pad)
     }
 
     /// Direct convolution without bias, register-blocked: a strip of output pixels of all
@@ -220,13 +247,25 @@ impl Conv2d {
         par_rows(0, ho, threads.par(), &run);
     }
 
-    /// Scratch (im2col) floats needed for an input of width `w` (0 for a pointwise conv).
-    pub(crate) fn scratch_len(&self, h: usize, w: usize) -> usize {
-        if self.is_pointwise() || self.is_direct() {
+    /// Scratch (im2col) floats needed for an `h × w` input (0 for a pointwise conv) when run
+    /// with `threads`.
+    pub(crate) fn scratch_len(&self, h: usize, w: usize, threads: Threads) -> usize {
+        self.scratch_len_if(h, w, threads, winograd::winograd_enabled())
+    }
+
+    /// [`Conv2d::scratch_len`] with the Winograd switch given.
+    pub(crate) fn scratch_len_if(&self, h: usize, w: usize, threads: Threads, wino: bool) -> usize {
+        if (self.is_pointwise() && !self.is_wide()) || self.is_direct() {
             return 0;
         }
+        if let Some(g) = self.winograd_geom_if(h, w, wino) {
+            return winograd::scratch_len(self.cin, self.cout, &g, winograd::slots(threads));
+        }
         if self.is_wide() {
-            let ho = self.out_size(h, w).map_or(0, |s| s.0);
+            let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
+            if self.stride > 1 {
+                return self.cin * ho * wo + 2 * self.cout * ho;
+            }
             return self.cin * (h + 2 * self.pad) * (w + 2 * self.pad) + 2 * self.cout * ho;
         }
         let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
@@ -260,6 +299,15 @@ impl Conv2d {
 
     /// Whether [`Conv2d::forward_pre`] can take an un-normalised input for an `h × w` input.
     pub(crate) fn fuses_input_norm(&self, h: usize, w: usize) -> bool {
+        self.fuses_input_norm_if(h, w, winograd::winograd_enabled())
+    }
+
+    pub(crate) fn fuses_input_norm_if(&self, h: usize, w: usize, wino: bool) -> bool {
+        self.winograd_geom_if(h, w, wino).is_some() || (self.stride == 1 && self.runs_wide(h, w))
+    }
+
+    /// Whether the AVX-512 kernel runs this convolution for an `h × w` input (not Winograd).
+    fn runs_wide(&self, h: usize, w: usize) -> bool {
         self.is_wide() && self.out_size(h, w).is_some_and(|(_, wo)| wo >= 32)
     }
 
@@ -282,26 +330,80 @@ impl Conv2d {
         stats: &mut ChannelStats,
         threads: Threads,
     ) {
+        let wino = winograd::winograd_enabled();
+        self.forward_if(input, h, w, pre, out, scratch, epi, stats, threads, wino)
+    }
+
+    /// [`Conv2d::forward_pre`] with the Winograd switch given (`wino`; tests and the per-layer
+    /// timing run both paths side by side).
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward_if(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        pre: Option<&ChannelStats>,
+        out: &mut [f32],
+        scratch: &mut [f32],
+        epi: Epilogue,
+        stats: &mut ChannelStats,
+        threads: Threads,
+        wino: bool,
+    ) {
         let (ho, wo) = self.out_size(h, w).expect("caller checked the input size");
         let plane = ho * wo;
         assert!(input.len() >= self.cin * h * w && out.len() >= self.cout * plane);
         assert!(
-            pre.is_none() || self.fuses_input_norm(h, w),
+            pre.is_none() || self.fuses_input_norm_if(h, w, wino),
             "input norm fusion on a non-wide conv"
         );
         if epi == Epilogue::BiasStats {
             stats.reset(self.cout);
         }
         let kk = self.cin * self.k * self.k;
+        if let Some(g) = self.winograd_geom_if(h, w, wino) {
+            winograd::forward(
+                &self.wino,
+                &self.bias,
+                self.cin,
+                self.cout,
+                input,
+                &g,
+                pre,
+                out,
+                scratch,
+                epi == Epilogue::BiasRelu,
+                (epi == Epilogue::BiasStats).then_some(stats),
+                threads,
+            );
+            return;
+        }
         if self.is_direct() {
             self.direct(input, h, w, out, ho, wo);
             self.epilogue(out, plane, 0, plane, epi, stats);
             return;
         }
-        if self.fuses_input_norm(h, w) {
-            let (hp, wp) = (h + 2 * self.pad, w + 2 * self.pad);
+        if self.runs_wide(h, w) {
+            let (hp, wp) = if self.stride > 1 {
+                (ho, wo)
+            } else {
+                (h + 2 * self.pad, w + 2 * self.pad)
+            };
             let (padded, rowstats) = scratch.split_at_mut(self.cin * hp * wp);
-            let src: &[f32] = if self.pad == 0 && pre.is_none() {
+            let src: &[f32] = if self.stride > 1 {
+                // A strided 1×1 without padding (`pre` is None: it does not fuse the norm).
+                let s = self.stride;
+                for c in 0..self.cin {
+                    for oy in 0..ho {
+                        let src = &input[(c * h + oy * s) * w..][..w];
+                        let dst = &mut padded[(c * ho + oy) * wo..][..wo];
+                        for (d, &v) in dst.iter_mut().zip(src.iter().step_by(s)) {
+                            *d = v;
+                        }
+                    }
+                }
+                padded
+            } else if self.pad == 0 && pre.is_none() {
                 &input[..self.cin * h * w]
             } else {
                 pad_planes(input, self.cin, h, w, self.pad, pre, padded);
@@ -446,19 +548,27 @@ impl Conv2d {
                 Epilogue::Bias => seg.iter_mut().for_each(|v| *v += b),
                 Epilogue::BiasRelu => seg.iter_mut().for_each(|v| *v = (*v + b).max(0.0)),
                 Epilogue::BiasStats => {
-                    // f32 partial sums over one tile row, folded into f64 (exact enough for
-                    // planes of up to ~10⁶ values of O(1)).
-                    let (mut s, mut q) = (0.0f64, 0.0f64);
-                    for chunk in seg.chunks_mut(64) {
-                        let (mut cs, mut cq) = (0.0f32, 0.0f32);
-                        for v in chunk.iter_mut() {
-                            *v += b;
-                            cs += *v;
-                            cq += *v * *v;
+                    // 16 f32 partial sums per tile (one vector: a single running sum would be
+                    // one serial chain of adds), folded into f64 (exact enough for tiles of up
+                    // to ~10⁵ values of O(1)).
+                    let (mut cs, mut cq) = ([0.0f32; 16], [0.0f32; 16]);
+                    let mut chunks = seg.chunks_exact_mut(16);
+                    for chunk in &mut chunks {
+                        for l in 0..16 {
+                            let v = chunk[l] + b;
+                            chunk[l] = v;
+                            cs[l] += v;
+                            cq[l] += v * v;
                         }
-                        s += cs as f64;
-                        q += cq as f64;
                     }
+                    let (mut s, mut q) = (0.0f64, 0.0f64);
+                    for v in chunks.into_remainder() {
+                        *v += b;
+                        s += *v as f64;
+                        q += *v as f64 * *v as f64;
+                    }
+                    s += cs.iter().map(|&v| v as f64).sum::<f64>();
+                    q += cq.iter().map(|&v| v as f64).sum::<f64>();
                     stats.sum[o] += s;
                     stats.sumsq[o] += q;
                 }
@@ -815,7 +925,13 @@ pub(crate) mod tests {
             .map(|i| ((i * 13) % 29) as f32 / 7.0 - 2.0)
             .collect();
         let mut y = vec![0.0; 16 * h * w];
-        let mut scratch = vec![0.0; first.scratch_len(h, w).max(second.scratch_len(h, w)).max(1)];
+        let mut scratch = vec![
+            0.0;
+            first
+                .scratch_len(h, w, Threads::All)
+                .max(second.scratch_len(h, w, Threads::All))
+                .max(1)
+        ];
         let (mut s1, mut s2) = (ChannelStats::default(), ChannelStats::default());
         first.forward(
             &x,
@@ -899,7 +1015,7 @@ pub(crate) mod tests {
                 .collect();
             let (ho, wo) = conv.out_size(h, w).unwrap();
             let mut y = vec![0.0; cout * ho * wo];
-            let mut scratch = vec![0.0; conv.scratch_len(h, w)];
+            let mut scratch = vec![0.0; conv.scratch_len(h, w, Threads::All)];
             let mut st = ChannelStats::default();
             conv.forward(
                 &x,

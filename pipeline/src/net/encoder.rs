@@ -71,7 +71,7 @@ impl Encoder {
     }
 
     /// Sizes `s` for an `h × w` input (no-op if it already is).
-    pub(crate) fn prepare(&self, s: &mut EncoderScratch, h: usize, w: usize) {
+    pub(crate) fn prepare(&self, s: &mut EncoderScratch, h: usize, w: usize, threads: Threads) {
         let (h2, w2) = self.conv1.out_size(h, w).unwrap_or((0, 0));
         let (h4, w4) = self.out_size(h, w).unwrap_or((0, 0));
         let c1 = self.conv1.cout;
@@ -79,14 +79,14 @@ impl Encoder {
         let need_half = c1 * h2 * w2;
         let need_q = c2 * h4 * w4;
         let col = [
-            self.conv1.scratch_len(h, w),
-            self.layer1[0].conv1.scratch_len(h2, w2),
-            self.layer2[0].conv1.scratch_len(h2, w2),
+            self.conv1.scratch_len(h, w, threads),
+            self.layer1[0].conv1.scratch_len(h2, w2, threads),
+            self.layer2[0].conv1.scratch_len(h2, w2, threads),
             self.layer2[0]
                 .down
                 .as_ref()
-                .map_or(0, |d| d.scratch_len(h2, w2)),
-            self.layer2[0].conv2.scratch_len(h4, w4),
+                .map_or(0, |d| d.scratch_len(h2, w2, threads)),
+            self.layer2[0].conv2.scratch_len(h4, w4, threads),
         ]
         .into_iter()
         .max()
@@ -122,7 +122,7 @@ impl Encoder {
         s: &mut EncoderScratch,
         threads: Threads,
     ) {
-        self.prepare(s, h, w);
+        self.prepare(s, h, w, threads);
         let (h2, w2) = self
             .conv1
             .out_size(h, w)
@@ -294,7 +294,7 @@ impl Scorer {
         let mut sizes = [(0, 0); 4];
         let mut col = 0;
         for (i, c) in self.convs.iter().enumerate() {
-            col = col.max(c.scratch_len(hh, ww));
+            col = col.max(c.scratch_len(hh, ww, threads));
             (hh, ww) = c.out_size(hh, ww).expect("caller checked the input size");
             sizes[i] = (hh, ww);
             let need = c.cout * hh * ww;

@@ -17,6 +17,7 @@ mod rowops;
 mod select;
 mod tensors;
 mod update;
+mod winograd;
 
 pub use corr::{
     CORR_FEATURES, CORR_RADIUS, CorrEdge, CorrPyramid, correlation, correlation_par,
@@ -31,6 +32,7 @@ pub use tensors::{
     write_safetensors,
 };
 pub use update::{Edges, UpdateOut, UpdateScratch, UpdateWeights, neighbors};
+pub use winograd::{set_winograd, winograd_enabled};
 
 /// The default weights shipped inside sdevo: the lite model (dim 16, fnet 32, inet 64) trained
 /// by `training/train.py` on our simulator's data. Used whenever no weights file is given. Model

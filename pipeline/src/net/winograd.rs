@@ -1,0 +1,964 @@
+//! Winograd F(4×4, 3×3) for the stride-1 3×3 convolutions with many channels (the encoders'
+//! residual blocks, the scorer's middle layer), on AVX-512.
+//!
+//! A 6×6 input tile `d` gives a 4×4 output tile `Y = Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A` (Lavin & Gray,
+//! points 0, ±1, ±2, ∞): 36 multiplies per input channel and output channel for 16 outputs
+//! instead of 144. The 36 element-wise products over channels are 36 small GEMMs
+//! `M_ξ[cout][tiles] = U_ξ[cout][cin] · V_ξ[cin][tiles]`, run by an 8-channel × 32-tile register
+//! kernel over groups of 32 tiles of one tile row.
+//!
+//! Vectors run over 16 horizontally adjacent tiles, whose inputs are every 4th column: the copy
+//! into the zero-padded buffer (which also applies the previous layer's instance norm and ReLU
+//! when asked) stores each padded row as four column phases (`x mod 4`), so every tile input is
+//! one contiguous load. The output transform adds the bias, applies the ReLU, gathers the
+//! instance-norm sums of the valid pixels and re-interleaves the phases into planar rows with
+//! masked stores (partial tiles at the right and bottom edges compute on zeros and are not
+//! stored).
+
+// Index loops over the 6×6 tiles read like the transform formulas.
+#![allow(clippy::needless_range_loop)]
+
+use std::sync::atomic::{AtomicU8, Ordering};
+
+use super::conv::ChannelStats;
+use super::gemm::Threads;
+
+/// 0: not read yet, 1: on, 2: off.
+static MODE: AtomicU8 = AtomicU8::new(0);
+
+/// Turns the Winograd path of the 3×3 convolutions on or off for the whole process (default:
+/// on, unless the environment variable `SDEVO_WINOGRAD` is `0` or `off`), so benchmarks and
+/// tests can run both paths in one process. Both give the same result within float rounding
+/// (the Winograd transform's error bound is checked in the unit tests).
+pub fn set_winograd(on: bool) {
+    MODE.store(if on { 1 } else { 2 }, Ordering::Relaxed);
+}
+
+/// Whether the Winograd path is on (see [`set_winograd`]).
+pub fn winograd_enabled() -> bool {
+    match MODE.load(Ordering::Relaxed) {
+        1 => true,
+        2 => false,
+        _ => {
+            let on = !matches!(std::env::var("SDEVO_WINOGRAD").as_deref(), Ok("0" | "off"));
+            // A concurrent `set_winograd` wins over the environment.
+            let _ = MODE.compare_exchange(
+                0,
+                if on { 1 } else { 2 },
+                Ordering::Relaxed,
+                Ordering::Relaxed,
+            );
+            MODE.load(Ordering::Relaxed) == 1
+        }
+    }
+}
+
+/// Tiles per group (two zmm per tile-vector).
+const NT: usize = 32;
+/// Positions of the 6×6 transformed tile.
+const XI: usize = 36;
+
+/// `G` of F(4, 3) (6×3).
+const G: [[f64; 3]; 6] = [
+    [0.25, 0.0, 0.0],
+    [-1.0 / 6.0, -1.0 / 6.0, -1.0 / 6.0],
+    [-1.0 / 6.0, 1.0 / 6.0, -1.0 / 6.0],
+    [1.0 / 24.0, 1.0 / 12.0, 1.0 / 6.0],
+    [1.0 / 24.0, -1.0 / 12.0, 1.0 / 6.0],
+    [0.0, 0.0, 1.0],
+];
+
+/// `Bᵀ` of F(4, 3) (6×6), for the tests' reference and error bound (the kernel has it unrolled).
+#[cfg(test)]
+pub(crate) const BT: [[f64; 6]; 6] = [
+    [4.0, 0.0, -5.0, 0.0, 1.0, 0.0],
+    [0.0, -4.0, -4.0, 1.0, 1.0, 0.0],
+    [0.0, 4.0, -4.0, -1.0, 1.0, 0.0],
+    [0.0, -2.0, -1.0, 2.0, 1.0, 0.0],
+    [0.0, 2.0, -1.0, -2.0, 1.0, 0.0],
+    [0.0, 4.0, 0.0, -5.0, 0.0, 1.0],
+];
+
+/// `Aᵀ` of F(4, 3) (4×6).
+#[cfg(test)]
+pub(crate) const AT: [[f64; 6]; 4] = [
+    [1.0, 1.0, 1.0, 1.0, 1.0, 0.0],
+    [0.0, 1.0, -1.0, 2.0, -2.0, 0.0],
+    [0.0, 1.0, 1.0, 4.0, 4.0, 0.0],
+    [0.0, 1.0, -1.0, 8.0, -8.0, 1.0],
+];
+
+#[cfg(test)]
+pub(crate) const G_T: [[f64; 3]; 6] = G;
+
+/// Transformed weights `U[ξ][cout/8][cin][8]` (ξ = 6·i + k, i the vertical frequency) from
+/// PyTorch-layout 3×3 weights `[cout][cin][3][3]`; computed in f64, rounded once.
+pub(crate) fn transform_weights(weight: &[f32], cout: usize, cin: usize) -> Vec<f32> {
+    assert!(weight.len() == cout * cin * 9 && cout.is_multiple_of(8));
+    let nob = cout / 8;
+    let mut u = vec![0.0f32; XI * cout * cin];
+    for o in 0..cout {
+        for c in 0..cin {
+            let g = &weight[(o * cin + c) * 9..][..9];
+            // t = G g (6×3), then U = t Gᵀ (6×6).
+            let mut t = [[0.0f64; 3]; 6];
+            for (i, ti) in t.iter_mut().enumerate() {
+                for (b, tb) in ti.iter_mut().enumerate() {
+                    *tb = (0..3).map(|a| G[i][a] * g[a * 3 + b] as f64).sum();
+                }
+            }
+            for i in 0..6 {
+                for k in 0..6 {
+                    let v: f64 = (0..3).map(|b| t[i][b] * G[k][b]).sum();
+                    u[(((i * 6 + k) * nob + o / 8) * cin + c) * 8 + o % 8] = v as f32;
+                }
+            }
+        }
+    }
+    u
+}
+
+/// Sizes of one Winograd call.
+#[derive(Copy, Clone, Debug)]
+pub(crate) struct Geom {
+    h: usize,
+    w: usize,
+    pad: usize,
+    pub ho: usize,
+    pub wo: usize,
+    /// Tile rows.
+    nty: usize,
+    /// Tiles per row, rounded up to a multiple of 16.
+    ntx: usize,
+    /// Floats per column phase of a padded row (`ntx + 16`).
+    q: usize,
+    /// Padded rows (`4·nty + 2`).
+    rows: usize,
+}
+
+impl Geom {
+    /// `None` when the output would be empty.
+    pub(crate) fn new(h: usize, w: usize, pad: usize) -> Option<Geom> {
+        let ho = (h + 2 * pad).checked_sub(2).filter(|&v| v > 0)?;
+        let wo = (w + 2 * pad).checked_sub(2).filter(|&v| v > 0)?;
+        let nty = ho.div_ceil(4);
+        let ntx = wo.div_ceil(4).div_ceil(16) * 16;
+        Some(Geom {
+            h,
+            w,
+            pad,
+            ho,
+            wo,
+            nty,
+            ntx,
+            q: ntx + 16,
+            rows: 4 * nty + 2,
+        })
+    }
+
+    fn plane(&self) -> usize {
+        self.rows * 4 * self.q
+    }
+}
+
+/// Per-thread floats: the transformed input of one group and the products of 8 channels.
+fn slot_len(cin: usize) -> usize {
+    XI * cin * NT + XI * 8 * NT
+}
+
+/// Scratch floats for one call with `slots` threads.
+pub(crate) fn scratch_len(cin: usize, cout: usize, g: &Geom, slots: usize) -> usize {
+    cin * g.plane() + 2 * cout * g.nty + slots.max(1) * slot_len(cin) + 16
+}
+
+/// Threads the row split may use (one scratch slot each).
+pub(crate) fn slots(threads: Threads) -> usize {
+    faer::utils::thread::parallelism_degree(threads.par()).max(1)
+}
+
+/// Raw pointers shared by the row-parallel calls; each call writes disjoint tile rows of `out`
+/// and of the row stats, and its own scratch slot.
+#[derive(Copy, Clone)]
+struct Ptrs {
+    out: *mut f32,
+    rowstats: *mut f32,
+    slots: *mut f32,
+}
+// SAFETY: see the type's documentation; the writes of different calls never overlap.
+unsafe impl Send for Ptrs {}
+// SAFETY: as above.
+unsafe impl Sync for Ptrs {}
+
+/// The convolution `out[cout][ho][wo] = conv(input) + bias` (ReLU'd with `relu`), where `input`
+/// is `[cin][h][w]`, or its instance norm + ReLU from `pre`; `stats` (when given) receives the
+/// per-channel sum and sum of squares of the output.
+///
+/// # Panics
+/// If the buffers are shorter than the geometry needs or the CPU lacks AVX-512F (the caller
+/// checks [`super::fastmath::simd`]).
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn forward(
+    u: &[f32],
+    bias: &[f32],
+    cin: usize,
+    cout: usize,
+    input: &[f32],
+    g: &Geom,
+    pre: Option<&ChannelStats>,
+    out: &mut [f32],
+    scratch: &mut [f32],
+    relu: bool,
+    stats: Option<&mut ChannelStats>,
+    threads: Threads,
+) {
+    assert!(super::fastmath::simd() >= super::fastmath::Simd::Avx512);
+    assert!(u.len() == XI * cin * cout && bias.len() == cout && cout.is_multiple_of(8));
+    assert!(input.len() >= cin * g.h * g.w && out.len() >= cout * g.ho * g.wo);
+    assert!(pre.is_none_or(|s| s.sum.len() >= cin && s.sumsq.len() >= cin));
+    let nslots = slots(threads);
+    assert!(scratch.len() >= scratch_len(cin, cout, g, nslots));
+    let (padded, rest) = scratch.split_at_mut(cin * g.plane());
+    let (rowstats, slot_mem) = rest.split_at_mut(2 * cout * g.nty);
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: AVX-512F asserted above; `padded` holds `cin` padded planes.
+    unsafe {
+        avx512::pad_deinterleave(input, cin, g, pre, padded)
+    };
+    let ptrs = Ptrs {
+        out: out.as_mut_ptr(),
+        rowstats: rowstats.as_mut_ptr(),
+        slots: slot_mem.as_mut_ptr(),
+    };
+    let padded: &[f32] = padded;
+    let want_stats = stats.is_some();
+    let run = |ty0: usize, ty1: usize, slot: usize| {
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX-512F asserted; `slot < nslots`, so its scratch lies inside `slot_mem`;
+        // tile rows `ty0..ty1` are this call's alone; the asserts above bound every buffer.
+        unsafe {
+            avx512::rows(
+                u, bias, cin, cout, padded, g, ptrs, slot, ty0, ty1, relu, want_stats,
+            )
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (ty0, ty1, slot, &ptrs, relu, want_stats);
+    };
+    par_slots(0, g.nty, 0, nslots, threads.par(), &run);
+    if let Some(st) = stats {
+        let (sums, sqs) = rowstats.split_at(cout * g.nty);
+        for o in 0..cout {
+            st.sum[o] = sums[o * g.nty..(o + 1) * g.nty]
+                .iter()
+                .map(|&v| v as f64)
+                .sum();
+            st.sumsq[o] = sqs[o * g.nty..(o + 1) * g.nty]
+                .iter()
+                .map(|&v| v as f64)
+                .sum();
+        }
+    }
+}
+
+/// Splits tile rows `y0..y1` and scratch slots `s0..s1` in halves while there are threads and
+/// slots left; each leaf runs `f(y0, y1, slot)`.
+fn par_slots(
+    y0: usize,
+    y1: usize,
+    s0: usize,
+    s1: usize,
+    par: faer::Par,
+    f: &(dyn Fn(usize, usize, usize) + Sync),
+) {
+    if s1 - s0 < 2 || y1 - y0 < 2 || faer::utils::thread::parallelism_degree(par) <= 1 {
+        f(y0, y1, s0);
+        return;
+    }
+    let sm = s0 + (s1 - s0) / 2;
+    let mid = y0 + (y1 - y0) * (sm - s0) / (s1 - s0);
+    faer::utils::thread::join_raw(
+        |p| par_slots(y0, mid, s0, sm, p, f),
+        |p| par_slots(mid, y1, sm, s1, p, f),
+        par,
+    );
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use super::{ChannelStats, Geom, NT, Ptrs, XI, slot_len};
+    use std::arch::x86_64::*;
+
+    /// `Bᵀ d` for one column of six vectors.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn bt(d: [__m512; 6]) -> [__m512; 6] {
+        let (four, five, two) = (
+            _mm512_set1_ps(4.0),
+            _mm512_set1_ps(5.0),
+            _mm512_set1_ps(2.0),
+        );
+        let s1 = _mm512_add_ps(d[1], d[2]);
+        let s2 = _mm512_add_ps(d[3], d[4]);
+        let m1 = _mm512_sub_ps(d[1], d[2]);
+        let m2 = _mm512_sub_ps(d[4], d[3]);
+        let e = _mm512_sub_ps(d[4], d[2]);
+        let f = _mm512_sub_ps(d[3], d[1]);
+        [
+            _mm512_fmadd_ps(four, d[0], _mm512_fnmadd_ps(five, d[2], d[4])),
+            _mm512_fnmadd_ps(four, s1, s2),
+            _mm512_fmadd_ps(four, m1, m2),
+            _mm512_fmadd_ps(two, f, e),
+            _mm512_fnmadd_ps(two, f, e),
+            _mm512_fmadd_ps(four, d[1], _mm512_fnmadd_ps(five, d[3], d[5])),
+        ]
+    }
+
+    /// `Aᵀ m` for one column of six vectors.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn at(m: [__m512; 6]) -> [__m512; 4] {
+        let a = _mm512_add_ps(m[1], m[2]);
+        let b = _mm512_sub_ps(m[1], m[2]);
+        let c = _mm512_add_ps(m[3], m[4]);
+        let d = _mm512_sub_ps(m[3], m[4]);
+        [
+            _mm512_add_ps(_mm512_add_ps(m[0], a), c),
+            _mm512_fmadd_ps(_mm512_set1_ps(2.0), d, b),
+            _mm512_fmadd_ps(_mm512_set1_ps(4.0), c, a),
+            _mm512_add_ps(_mm512_fmadd_ps(_mm512_set1_ps(8.0), d, b), m[5]),
+        ]
+    }
+
+    /// Lanes `lo..hi` (clamped to 0..16) set.
+    #[inline]
+    fn lane_mask(lo: isize, hi: isize) -> __mmask16 {
+        let (lo, hi) = (lo.clamp(0, 16), hi.clamp(0, 16));
+        if hi <= lo {
+            return 0;
+        }
+        let upto = |n: isize| -> u32 { if n >= 16 { 0xFFFF } else { (1u32 << n) - 1 } };
+        (upto(hi) & !upto(lo)) as __mmask16
+    }
+
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn idx(v: [i32; 16]) -> __m512i {
+        // SAFETY: plain 64-byte unaligned load of a local array.
+        unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }
+    }
+
+    /// Copies `[cin][h][w]` into the padded, phase-split buffer: padded row `Y`, column
+    /// `X = 4q + p` (input column `X − pad`) at `((c·rows + Y)·4 + p)·q_len + q`; zero outside
+    /// the input. With `pre`, values are instance-normalised and ReLU'd on the way.
+    ///
+    /// # Safety
+    /// AVX-512F must be available; `input` holds `cin·h·w` floats, `padded` `cin·plane`.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn pad_deinterleave(
+        input: &[f32],
+        cin: usize,
+        g: &Geom,
+        pre: Option<&ChannelStats>,
+        padded: &mut [f32],
+    ) {
+        assert!(input.len() >= cin * g.h * g.w && padded.len() >= cin * g.plane());
+        // Step 1 (within pairs of vectors): phases 0 | 1 and 2 | 3 of 32 columns.
+        let e01 = idx([0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29]);
+        let e23 = idx([2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31]);
+        // Step 2: low halves of both, high halves of both.
+        let lo = idx([0, 1, 2, 3, 4, 5, 6, 7, 16, 17, 18, 19, 20, 21, 22, 23]);
+        let hi = idx([8, 9, 10, 11, 12, 13, 14, 15, 24, 25, 26, 27, 28, 29, 30, 31]);
+        let (q, row_len) = (g.q, 4 * g.q);
+        let plane = (g.h * g.w) as f64;
+        let zero = _mm512_setzero_ps();
+        for c in 0..cin {
+            let (mean, rstd) = match pre {
+                Some(st) => {
+                    let mean = st.sum[c] / plane;
+                    let var = (st.sumsq[c] / plane - mean * mean).max(0.0);
+                    (mean as f32, (1.0 / (var + 1e-5).sqrt()) as f32)
+                }
+                None => (0.0, 1.0),
+            };
+            let (mv, rv) = (_mm512_set1_ps(mean), _mm512_set1_ps(rstd));
+            for yp in 0..g.rows {
+                let dst = &mut padded[(c * g.rows + yp) * row_len..][..row_len];
+                let y = yp as isize - g.pad as isize;
+                if y < 0 || y >= g.h as isize {
+                    dst.fill(0.0);
+                    continue;
+                }
+                let src = &input[(c * g.h + y as usize) * g.w..][..g.w];
+                let dst = dst.as_mut_ptr();
+                for q0 in (0..q).step_by(16) {
+                    let mut a = [zero; 4];
+                    for (z, az) in a.iter_mut().enumerate() {
+                        // Input column of lane l: 4·q0 + 16z + l − pad.
+                        let x0 = (4 * q0 + 16 * z) as isize - g.pad as isize;
+                        let m = lane_mask(-x0, g.w as isize - x0);
+                        if m == 0 {
+                            continue;
+                        }
+                        // SAFETY: masked-off lanes are not read (no fault); the set lanes are
+                        // inside `src`. `wrapping_offset` keeps the pointer arithmetic defined.
+                        let v =
+                            unsafe { _mm512_maskz_loadu_ps(m, src.as_ptr().wrapping_offset(x0)) };
+                        *az = if pre.is_some() {
+                            let n = _mm512_max_ps(_mm512_mul_ps(_mm512_sub_ps(v, mv), rv), zero);
+                            _mm512_maskz_mov_ps(m, n)
+                        } else {
+                            v
+                        };
+                    }
+                    let p01a = _mm512_permutex2var_ps(a[0], e01, a[1]);
+                    let p23a = _mm512_permutex2var_ps(a[0], e23, a[1]);
+                    let p01b = _mm512_permutex2var_ps(a[2], e01, a[3]);
+                    let p23b = _mm512_permutex2var_ps(a[2], e23, a[3]);
+                    let ph = [
+                        _mm512_permutex2var_ps(p01a, lo, p01b),
+                        _mm512_permutex2var_ps(p01a, hi, p01b),
+                        _mm512_permutex2var_ps(p23a, lo, p23b),
+                        _mm512_permutex2var_ps(p23a, hi, p23b),
+                    ];
+                    for (p, v) in ph.iter().enumerate() {
+                        // SAFETY: q0 + 16 ≤ q (q is a multiple of 16), inside this row.
+                        unsafe { _mm512_storeu_ps(dst.add(p * q + q0), *v) };
+                    }
+                }
+            }
+        }
+    }
+
+    /// Tile rows `ty0..ty1`: input transform, GEMMs and output transform per group of tiles.
+    ///
+    /// # Safety
+    /// AVX-512F must be available; the buffers behind `ptrs` are sized as `forward` asserts,
+    /// `slot` is a valid slot and no other call works on tile rows `ty0..ty1` or this slot.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn rows(
+        u: &[f32],
+        bias: &[f32],
+        cin: usize,
+        cout: usize,
+        padded: &[f32],
+        g: &Geom,
+        ptrs: Ptrs,
+        slot: usize,
+        ty0: usize,
+        ty1: usize,
+        relu: bool,
+        stats: bool,
+    ) {
+        // SAFETY: slot memory is `slot_len(cin)` floats per slot (caller's contract).
+        let v = unsafe { ptrs.slots.add(slot * slot_len(cin)) };
+        // SAFETY: as above; the products follow the transformed input.
+        let mb = unsafe { v.add(XI * cin * NT) };
+        for ty in ty0..ty1 {
+            if stats {
+                for o in 0..cout {
+                    // SAFETY: row stats are [2][cout][nty]; tile row `ty` is this call's.
+                    unsafe {
+                        *ptrs.rowstats.add(o * g.nty + ty) = 0.0;
+                        *ptrs.rowstats.add((cout + o) * g.nty + ty) = 0.0;
+                    }
+                }
+            }
+            let mut t0 = 0;
+            while t0 < g.ntx {
+                // SAFETY: forwarded contract; t0 + 16·NV ≤ ntx.
+                unsafe {
+                    if g.ntx - t0 >= 32 {
+                        group::<2>(
+                            u, bias, cin, cout, padded, g, ptrs, v, mb, ty, t0, relu, stats,
+                        );
+                        t0 += 32;
+                    } else {
+                        group::<1>(
+                            u, bias, cin, cout, padded, g, ptrs, v, mb, ty, t0, relu, stats,
+                        );
+                        t0 += 16;
+                    }
+                }
+            }
+        }
+    }
+
+    /// One group of `16·NV` tiles starting at tile `t0` of tile row `ty`.
+    #[target_feature(enable = "avx512f")]
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn group<const NV: usize>(
+        u: &[f32],
+        bias: &[f32],
+        cin: usize,
+        cout: usize,
+        padded: &[f32],
+        g: &Geom,
+        ptrs: Ptrs,
+        v: *mut f32,
+        mb: *mut f32,
+        ty: usize,
+        t0: usize,
+        relu: bool,
+        stats: bool,
+    ) {
+        let (q, row_len) = (g.q, 4 * g.q);
+        let zero = _mm512_setzero_ps();
+        // Input transform: V[ξ][c][n].
+        for c in 0..cin {
+            let base = &padded[(c * g.rows + 4 * ty) * row_len..][..6 * row_len];
+            for s in 0..NV {
+                let q0 = t0 + 16 * s;
+                let mut t = [[zero; 6]; 6];
+                for j in 0..6 {
+                    let off = (j % 4) * q + q0 + j / 4;
+                    let mut d = [zero; 6];
+                    for (r, dr) in d.iter_mut().enumerate() {
+                        // SAFETY: off + 16 ≤ 3q + ntx + 1 + 16 ≤ 4q: inside padded row r.
+                        *dr = unsafe { _mm512_loadu_ps(base.as_ptr().add(r * row_len + off)) };
+                    }
+                    for (i, x) in bt(d).into_iter().enumerate() {
+                        t[i][j] = x;
+                    }
+                }
+                for (i, ti) in t.iter().enumerate() {
+                    for (k, x) in bt(*ti).into_iter().enumerate() {
+                        // SAFETY: ξ < 36, c < cin, n + 16 ≤ NT: inside the slot's V.
+                        unsafe {
+                            _mm512_storeu_ps(v.add(((i * 6 + k) * cin + c) * NT + 16 * s), x)
+                        };
+                    }
+                }
+            }
+        }
+        let nob = cout / 8;
+        let (ho, wo) = (g.ho, g.wo);
+        // Interleave indices (the inverse of `pad_deinterleave`'s).
+        let i01lo = idx([0, 16, 1, 17, 2, 18, 3, 19, 4, 20, 5, 21, 6, 22, 7, 23]);
+        let i01hi = idx([8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31]);
+        let r_lo = idx([0, 1, 16, 17, 2, 3, 18, 19, 4, 5, 20, 21, 6, 7, 22, 23]);
+        let r_hi = idx([8, 9, 24, 25, 10, 11, 26, 27, 12, 13, 28, 29, 14, 15, 30, 31]);
+        for ob in 0..nob {
+            // GEMMs: Mb[ξ][o][n] = Σ_c U[ξ][ob][c][o] · V[ξ][c][n].
+            for xi in 0..XI {
+                let up = u[(xi * nob + ob) * cin * 8..][..cin * 8].as_ptr();
+                // SAFETY: inside the slot's V (ξ < 36).
+                let vp = unsafe { v.add(xi * cin * NT) };
+                let mut acc = [[zero; NV]; 8];
+                for c in 0..cin {
+                    let mut x = [zero; NV];
+                    for (s, xs) in x.iter_mut().enumerate() {
+                        // SAFETY: c < cin, 16s + 16 ≤ NT.
+                        *xs = unsafe { _mm512_loadu_ps(vp.add(c * NT + 16 * s)) };
+                    }
+                    for (o, ac) in acc.iter_mut().enumerate() {
+                        // SAFETY: c·8 + o < cin·8.
+                        let wv = _mm512_set1_ps(unsafe { *up.add(c * 8 + o) });
+                        for s in 0..NV {
+                            ac[s] = _mm512_fmadd_ps(x[s], wv, ac[s]);
+                        }
+                    }
+                }
+                for (o, ac) in acc.iter().enumerate() {
+                    for (s, a) in ac.iter().enumerate() {
+                        // SAFETY: inside the slot's products [36][8][NT].
+                        unsafe { _mm512_storeu_ps(mb.add((xi * 8 + o) * NT + 16 * s), *a) };
+                    }
+                }
+            }
+            // Output transform of these 8 channels.
+            for o in 0..8 {
+                let ch = ob * 8 + o;
+                let bv = _mm512_set1_ps(bias[ch]);
+                let (mut vsum, mut vsq) = (zero, zero);
+                for s in 0..NV {
+                    let xbase = 4 * (t0 + 16 * s);
+                    if xbase >= wo {
+                        break;
+                    }
+                    let mut sv = [[zero; 6]; 4];
+                    for k in 0..6 {
+                        let mut m = [zero; 6];
+                        for (i, mi) in m.iter_mut().enumerate() {
+                            // SAFETY: inside the slot's products.
+                            *mi = unsafe {
+                                _mm512_loadu_ps(mb.add(((i * 6 + k) * 8 + o) * NT + 16 * s))
+                            };
+                        }
+                        for (y, x) in at(m).into_iter().enumerate() {
+                            sv[y][k] = x;
+                        }
+                    }
+                    for (y, svy) in sv.iter().enumerate() {
+                        let oy = 4 * ty + y;
+                        if oy >= ho {
+                            break;
+                        }
+                        let mut p = at(*svy);
+                        for pv in &mut p {
+                            *pv = _mm512_add_ps(*pv, bv);
+                            if relu {
+                                *pv = _mm512_max_ps(*pv, zero);
+                            }
+                        }
+                        let l01 = _mm512_permutex2var_ps(p[0], i01lo, p[1]);
+                        let h01 = _mm512_permutex2var_ps(p[0], i01hi, p[1]);
+                        let l23 = _mm512_permutex2var_ps(p[2], i01lo, p[3]);
+                        let h23 = _mm512_permutex2var_ps(p[2], i01hi, p[3]);
+                        let row = [
+                            _mm512_permutex2var_ps(l01, r_lo, l23),
+                            _mm512_permutex2var_ps(l01, r_hi, l23),
+                            _mm512_permutex2var_ps(h01, r_lo, h23),
+                            _mm512_permutex2var_ps(h01, r_hi, h23),
+                        ];
+                        // SAFETY: row (ch, oy) of `out` ([cout][ho][wo]); only lanes with
+                        // x < wo are stored.
+                        let dst = unsafe { ptrs.out.add((ch * ho + oy) * wo) };
+                        for (z, r) in row.iter().enumerate() {
+                            let x0 = xbase + 16 * z;
+                            if x0 >= wo {
+                                break;
+                            }
+                            let m = lane_mask(0, (wo - x0) as isize);
+                            // SAFETY: as above (masked lanes are not written).
+                            unsafe { _mm512_mask_storeu_ps(dst.add(x0), m, *r) };
+                            if stats {
+                                let mv = _mm512_maskz_mov_ps(m, *r);
+                                vsum = _mm512_add_ps(vsum, mv);
+                                vsq = _mm512_fmadd_ps(mv, mv, vsq);
+                            }
+                        }
+                    }
+                }
+                if stats {
+                    // SAFETY: row stats (ch, ty) belong to this call.
+                    unsafe {
+                        *ptrs.rowstats.add(ch * g.nty + ty) += _mm512_reduce_add_ps(vsum);
+                        *ptrs.rowstats.add((cout + ch) * g.nty + ty) += _mm512_reduce_add_ps(vsq);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::conv::tests::{naive, random_conv};
+    use super::super::conv::{ChannelStats, Conv2d, Epilogue, instance_norm_apply};
+    use super::super::gemm::Threads;
+    use super::{AT, BT, G_T};
+
+    /// First-order bound of the Winograd path's rounding error per output, from its dataflow:
+    /// every stage (input transform, weight transform, the `cin`-term sums, output transform,
+    /// bias) only adds, subtracts and multiplies, so `|ŷ − y| ≤ γ_n · Ŷ` with `Ŷ` the same
+    /// computation on absolute values (`|Aᵀ| [(|G| |g| |Gᵀ|) ⊙ (|Bᵀ| |d| |B|)] |A| + |bias|`),
+    /// `γ_n = n·u / (1 − n·u)`, `u = 2⁻²⁴` and `n` the longest chain of roundings an output sees:
+    /// 4 in the input transform (two 1-D passes of depth 2), 1 for rounding `U`, `cin` in the
+    /// fused multiply-add sum, 6 in the output transform (two passes of depth 3) and 1 for the
+    /// bias. The abs-value computation grows with the transforms' norms (‖Bᵀ‖∞ = 10, ‖Aᵀ‖∞ = 19):
+    /// the price of F(4, 3) against the direct sum's `Σ|w||x|`.
+    fn bound(conv: &Conv2d, x: &[f32], h: usize, w: usize) -> Vec<f64> {
+        let (ho, wo) = conv.out_size(h, w).unwrap();
+        let (cin, p) = (conv.cin, conv.pad as isize);
+        let n = (cin + 12) as f64;
+        let u = (2.0f64).powi(-24);
+        let gamma = n * u / (1.0 - n * u);
+        let xa = |c: usize, y: isize, xx: isize| -> f64 {
+            if y < 0 || xx < 0 || y >= h as isize || xx >= w as isize {
+                0.0
+            } else {
+                x[(c * h + y as usize) * w + xx as usize].abs() as f64
+            }
+        };
+        let mut out = vec![0.0; conv.cout * ho * wo];
+        for o in 0..conv.cout {
+            for ty in 0..ho.div_ceil(4) {
+                for tx in 0..wo.div_ceil(4) {
+                    let mut m = [[0.0f64; 6]; 6];
+                    for c in 0..cin {
+                        let g = &conv.weight[(o * cin + c) * 9..][..9];
+                        for i in 0..6 {
+                            for k in 0..6 {
+                                let mut ug = 0.0;
+                                let mut vd = 0.0;
+                                for a in 0..3 {
+                                    for b in 0..3 {
+                                        ug += G_T[i][a].abs()
+                                            * (g[a * 3 + b] as f64).abs()
+                                            * G_T[k][b].abs();
+                                    }
+                                }
+                                for r in 0..6 {
+                                    for j in 0..6 {
+                                        let d = xa(
+                                            c,
+                                            (4 * ty + r) as isize - p,
+                                            (4 * tx + j) as isize - p,
+                                        );
+                                        vd += BT[i][r].abs() * d * BT[k][j].abs();
+                                    }
+                                }
+                                m[i][k] += ug * vd;
+                            }
+                        }
+                    }
+                    for y in 0..4 {
+                        for xx in 0..4 {
+                            let (oy, ox) = (4 * ty + y, 4 * tx + xx);
+                            if oy >= ho || ox >= wo {
+                                continue;
+                            }
+                            let mut v = conv.bias[o].abs() as f64;
+                            for i in 0..6 {
+                                for k in 0..6 {
+                                    v += AT[y][i].abs() * m[i][k] * AT[xx][k].abs();
+                                }
+                            }
+                            out[(o * ho + oy) * wo + ox] = gamma * v;
+                        }
+                    }
+                }
+            }
+        }
+        out
+    }
+
+    fn values(n: usize, seed: u64) -> Vec<f32> {
+        use super::super::Uniforms;
+        let mut r = super::super::SplitMix64(seed);
+        (0..n)
+            .map(|_| (r.next_uniform() as f32 - 0.5) * 4.0)
+            .collect()
+    }
+
+    /// Random layers with odd sizes (partial tiles at the right and bottom, groups of 16 and 32
+    /// tiles, pad 0 and 1, one output row), with and without the fused input norm, on one and
+    /// on all threads: the Winograd output is within [`bound`] of the exact (f64) convolution,
+    /// and within that bound plus the direct sum's own (`γ_{9·cin+1} Σ|w||x|`) of the direct
+    /// kernel; the instance-norm sums match the exact ones.
+    #[test]
+    fn winograd_matches_exact_and_direct_within_the_derived_bound() {
+        if super::super::fastmath::simd() < super::super::fastmath::Simd::Avx512 {
+            eprintln!("winograd test skipped: this CPU (or SDEVO_SIMD) has no AVX-512");
+            return;
+        }
+        let mut worst = 0.0f64;
+        for (n, &(cout, cin, h, w, pad, pre)) in [
+            (16, 8, 5, 7, 1, false),
+            (24, 16, 13, 37, 1, true),
+            (32, 32, 9, 70, 0, false),
+            (16, 12, 4, 3, 1, false),
+            (64, 32, 10, 161, 1, true),
+            (16, 16, 3, 200, 0, false),
+            (32, 16, 17, 129, 1, true),
+        ]
+        .iter()
+        .enumerate()
+        {
+            let conv = random_conv(cout, cin, 3, 1, pad, 40 + n as u32);
+            let raw = values(cin * h * w, n as u64);
+            let (ho, wo) = conv.out_size(h, w).unwrap();
+            // The input the convolution sees: with `pre`, ReLU(instance norm(raw)).
+            let mut pst = ChannelStats::default();
+            pst.reset(cin);
+            for c in 0..cin {
+                for &v in &raw[c * h * w..(c + 1) * h * w] {
+                    pst.sum[c] += v as f64;
+                    pst.sumsq[c] += v as f64 * v as f64;
+                }
+            }
+            let mut seen = raw.clone();
+            if pre {
+                instance_norm_apply(&mut seen, h * w, &pst, true);
+            }
+            let exact = naive(&conv, &seen, h, w);
+            let b = bound(&conv, &seen, h, w);
+            for threads in [Threads::Single, Threads::All] {
+                for epi in [Epilogue::BiasStats, Epilogue::BiasRelu] {
+                    let len = conv
+                        .scratch_len_if(h, w, threads, true)
+                        .max(conv.scratch_len_if(h, w, threads, false));
+                    let mut scratch = vec![0.0; len];
+                    let mut y = vec![f32::NAN; cout * ho * wo];
+                    let mut st = ChannelStats::default();
+                    let p = pre.then_some(&pst);
+                    conv.forward_if(
+                        &raw,
+                        h,
+                        w,
+                        p,
+                        &mut y,
+                        &mut scratch,
+                        epi,
+                        &mut st,
+                        threads,
+                        true,
+                    );
+                    let mut yd = vec![f32::NAN; cout * ho * wo];
+                    let mut std_ = ChannelStats::default();
+                    let direct_in: &[f32] = if pre && !conv.fuses_input_norm_if(h, w, false) {
+                        &seen
+                    } else {
+                        &raw
+                    };
+                    let pd = (pre && conv.fuses_input_norm_if(h, w, false)).then_some(&pst);
+                    conv.forward_if(
+                        direct_in,
+                        h,
+                        w,
+                        pd,
+                        &mut yd,
+                        &mut scratch,
+                        epi,
+                        &mut std_,
+                        threads,
+                        false,
+                    );
+                    let relu = epi == Epilogue::BiasRelu;
+                    for i in 0..y.len() {
+                        let o = i / (ho * wo);
+                        let want = if relu { exact[i].max(0.0) } else { exact[i] };
+                        let err = (y[i] as f64 - want as f64).abs();
+                        assert!(
+                            err <= b[i] + 1e-30,
+                            "case {n} ({cout}x{cin}, {h}x{w}, pad {pad}) out {i}: {} vs {want}, \
+                             error {err:e} > bound {:e}",
+                            y[i],
+                            b[i]
+                        );
+                        worst = worst.max(err / b[i].max(1e-30));
+                        let mut dsum = conv.bias[o].abs() as f64;
+                        let (oy, ox) = ((i % (ho * wo)) / wo, i % wo);
+                        for c in 0..cin {
+                            for ky in 0..3 {
+                                for kx in 0..3 {
+                                    let (iy, ix) = (
+                                        (oy + ky) as isize - pad as isize,
+                                        (ox + kx) as isize - pad as isize,
+                                    );
+                                    if iy >= 0 && ix >= 0 && (iy as usize) < h && (ix as usize) < w
+                                    {
+                                        dsum += (conv.weight[(o * cin + c) * 9 + ky * 3 + kx]
+                                            as f64
+                                            * seen[(c * h + iy as usize) * w + ix as usize] as f64)
+                                            .abs();
+                                    }
+                                }
+                            }
+                        }
+                        let nd = (9 * cin + 1) as f64 * (2.0f64).powi(-24);
+                        let dbound = b[i] + nd / (1.0 - nd) * dsum;
+                        assert!(
+                            (y[i] as f64 - yd[i] as f64).abs() <= dbound,
+                            "case {n}: Winograd {} vs direct {}",
+                            y[i],
+                            yd[i]
+                        );
+                    }
+                    if epi == Epilogue::BiasStats {
+                        for o in 0..cout {
+                            let seg = &exact[o * ho * wo..(o + 1) * ho * wo];
+                            let s0: f64 = seg.iter().map(|&v| v as f64).sum();
+                            let q0: f64 = seg.iter().map(|&v| v as f64 * v as f64).sum();
+                            let bs: f64 = b[o * ho * wo..(o + 1) * ho * wo].iter().sum();
+                            assert!(
+                                (st.sum[o] - s0).abs() <= 2.0 * bs + 1e-5 * q0.max(1.0),
+                                "case {n}: sum of channel {o}: {} vs {s0}",
+                                st.sum[o]
+                            );
+                            assert!(
+                                (st.sumsq[o] - q0).abs() <= 1e-4 * q0.max(1.0),
+                                "case {n}: sum of squares of channel {o}: {} vs {q0}",
+                                st.sumsq[o]
+                            );
+                        }
+                    }
+                }
+            }
+        }
+        eprintln!("worst Winograd error / derived bound: {worst:.3e}");
+    }
+}
+
+/// Per-layer timing of the official encoders' convolutions at 640×480, each layer run directly
+/// and (for the stride-1 3×3 ones) as Winograd, one thread, best of 5; a profile, not a test:
+///
+///     cargo test --release -p pipeline --lib encoder_layer_timing -- --ignored --nocapture
+#[cfg(test)]
+mod timing {
+    use super::super::conv::tests::random_conv;
+    use super::super::conv::{ChannelStats, Epilogue};
+    use super::super::gemm::Threads;
+
+    #[test]
+    #[ignore = "a profile; run by hand"]
+    fn encoder_layer_timing() {
+        // (name, count per fnet pass, cout, cin, k, stride, pad, input h, w)
+        let layers = [
+            ("conv1 7x7/2 5->32", 1, 32, 5, 7, 2, 3, 480, 640),
+            ("layer1 3x3 32->32", 4, 32, 32, 3, 1, 1, 240, 320),
+            ("layer2.0.conv1 3x3/2 32->64", 1, 64, 32, 3, 2, 1, 240, 320),
+            ("layer2 3x3 64->64", 3, 64, 64, 3, 1, 1, 120, 160),
+            ("layer2.0.down 1x1/2 32->64", 1, 64, 32, 1, 2, 0, 240, 320),
+            ("conv2 1x1 64->128 (fnet)", 1, 128, 64, 1, 1, 0, 120, 160),
+            ("conv2 1x1 64->384 (inet)", 1, 384, 64, 1, 1, 0, 120, 160),
+            ("lite layer1 3x3 16->16", 4, 16, 16, 3, 1, 1, 240, 320),
+            ("lite layer2 3x3 32->32", 3, 32, 32, 3, 1, 1, 120, 160),
+        ];
+        for (name, count, cout, cin, k, s, p, h, w) in layers {
+            let conv = random_conv(cout, cin, k, s, p, 3);
+            let x: Vec<f32> = (0..cin * h * w)
+                .map(|i| ((i * 7919) % 101) as f32 / 50.0 - 1.0)
+                .collect();
+            let (ho, wo) = conv.out_size(h, w).unwrap();
+            let mut y = vec![0.0; cout * ho * wo];
+            let th = Threads::Single;
+            let len = conv
+                .scratch_len_if(h, w, th, true)
+                .max(conv.scratch_len_if(h, w, th, false));
+            let mut scratch = vec![0.0; len];
+            let mut st = ChannelStats::default();
+            let mut time = |wino: bool| {
+                (0..6)
+                    .map(|_| {
+                        let t = std::time::Instant::now();
+                        conv.forward_if(
+                            &x,
+                            h,
+                            w,
+                            None,
+                            &mut y,
+                            &mut scratch,
+                            Epilogue::BiasStats,
+                            &mut st,
+                            th,
+                            wino,
+                        );
+                        t.elapsed().as_secs_f64()
+                    })
+                    .skip(1)
+                    .fold(f64::MAX, f64::min)
+            };
+            let d = time(false);
+            let gflop = 2.0 * conv.macs(h, w) as f64 / 1e9;
+            let mut line = format!(
+                "{name:30} x{count}: direct {:7.2} ms ({:5.1} GFLOP/s)",
+                d * 1e3,
+                gflop / d
+            );
+            if !conv.wino.is_empty() {
+                let t = time(true);
+                line += &format!(
+                    ", Winograd {:7.2} ms ({:5.1} direct-equivalent GFLOP/s, {:5.1} executed), {:.2}x",
+                    t * 1e3,
+                    gflop / t,
+                    gflop / 4.0 * (ho.div_ceil(4) * 4 * wo.div_ceil(4) * 4) as f64
+                        / (ho * wo) as f64
+                        / t,
+                    d / t
+                );
+            }
+            eprintln!("{line}");
+        }
+    }
+}
