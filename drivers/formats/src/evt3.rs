@@ -8,6 +8,7 @@
 //!   24-bit wrap (16.78 s); smaller backward steps are taken as they are (they are bit errors in
 //!   the camera's stream, and repairing them would disagree with the reference).
 
+use std::hint::select_unpredictable;
 use std::mem::{MaybeUninit, offset_of, size_of};
 
 use events::{Event, EventBatch, Polarity, SensorTime, TriggerEvent};
@@ -55,55 +56,156 @@ fn hi_word(x: u32, y: u32, polarity_bit: u32) -> u64 {
 }
 
 /// Writes one event as two 64-bit stores (the field-by-field write is four).
+///
+/// # Safety
+/// `slot` must be valid for a 16-byte write (one `Event` slot).
 #[inline(always)]
-fn put(slot: &mut MaybeUninit<Event>, t: i64, hi: u64) {
-    let p = slot.as_mut_ptr().cast::<u64>();
-    // SAFETY: `slot` is 16 bytes, 8-aligned (`Event`'s size and alignment, asserted above);
-    // the bytes written are a valid `Event`: `t` at offset 0, x and y at 8 and 10, a polarity
-    // byte of 0 or 1 (`Off`/`On`, `repr(u8)`) at 12, padding at 13..16.
+unsafe fn put(slot: *mut MaybeUninit<Event>, t: i64, hi: u64) {
+    let p = slot.cast::<u64>();
+    // SAFETY: the caller gives a writable slot of 16 bytes, 8-aligned (`Event`'s size and
+    // alignment, asserted above); the bytes written are a valid `Event`: `t` at offset 0, x and
+    // y at 8 and 10, a polarity byte of 0 or 1 (`Off`/`On`, `repr(u8)`) at 12, padding at 13..16.
     unsafe {
         p.write(t as u64);
         p.add(1).write(hi.to_le());
     }
 }
 
-/// Writes the events of one vector word: slot `k` gets the column `i` for every `i` in 0..12, and
-/// `k` moves on by bit `i` of `mask`, so the kept events end up packed at the front, without a
-/// branch per event and without a loop whose length follows the mask. Returns how many were
-/// kept. `hi` is the [`hi_word`] of column 0; column `i` adds `i` to it.
-#[inline(always)]
-fn expand(
-    slots: &mut [MaybeUninit<Event>; MAX_EVENTS_PER_WORD],
-    t: i64,
-    hi: u64,
-    mask: u32,
-) -> usize {
-    let mut k = 0usize;
-    #[cfg(target_arch = "x86_64")]
-    {
-        use std::arch::x86_64::{__m128i, _mm_add_epi64, _mm_set_epi64x, _mm_storeu_si128};
-        // One 16-byte store per slot (SSE2, part of every x86-64): the low lane is `t`, the
-        // high lane the second word; little-endian, as the layout assertion above requires.
-        // SAFETY: SSE2 is always present on x86-64. `k <= i < 12`, so every store is inside
-        // `slots` (16 bytes per slot; the unaligned store needs no alignment), and the bytes
-        // written form a valid `Event` (see `put`).
-        unsafe {
-            let event = _mm_set_epi64x(hi as i64, t);
-            let base = slots.as_mut_ptr().cast::<__m128i>();
-            for i in 0..MAX_EVENTS_PER_WORD {
-                let v = _mm_add_epi64(event, _mm_set_epi64x(i as i64, 0));
-                _mm_storeu_si128(base.add(k), v);
-                k += ((mask >> i) & 1) as usize;
+/// How the hot loop builds and writes events: [`Portable`] on any CPU, [`Avx512`] where the CPU
+/// has AVX-512 (F), BMI2 and POPCNT (checked at run time). Both give the same bytes.
+trait Kernel {
+    /// The second word of an ADDR_X event without its row: `x` (bits 0..11 of `w`) and the
+    /// polarity bit (bit 11 of `w`) at bit 32.
+    fn addr_x(w: u32) -> u64;
+
+    /// Writes the events of one vector word at `o`: column `i` (0..12) is an event when bit `i`
+    /// of `mask` is set, with second word `hi + i` (`hi` is the [`hi_word`] of column 0); the
+    /// events kept are packed at `o` in column order. Returns how many there are.
+    ///
+    /// # Safety
+    /// `o` must be valid for writes of [`MAX_EVENTS_PER_WORD`] slots (all may be written, the
+    /// ones past the returned count with garbage), `mask < 1 << 12`, and `hi`'s x field plus 11
+    /// must not carry out of bit 16.
+    unsafe fn expand(o: *mut MaybeUninit<Event>, t: i64, hi: u64, mask: u32) -> usize;
+}
+
+/// The kernel for any CPU.
+struct Portable;
+
+impl Kernel for Portable {
+    #[inline(always)]
+    fn addr_x(w: u32) -> u64 {
+        (w & 0x7FF) as u64 | ((w & 0x800) as u64) << 21
+    }
+
+    /// Slot `k` gets column `i` for every `i` in 0..12, and `k` moves on by bit `i` of `mask`:
+    /// no branch per event and no loop whose length follows the mask.
+    #[inline(always)]
+    unsafe fn expand(o: *mut MaybeUninit<Event>, t: i64, hi: u64, mask: u32) -> usize {
+        let mut k = 0usize;
+        #[cfg(target_arch = "x86_64")]
+        {
+            use std::arch::x86_64::{__m128i, _mm_add_epi64, _mm_set_epi64x, _mm_storeu_si128};
+            // One 16-byte store per slot (SSE2, part of every x86-64): the low lane is `t`,
+            // the high lane the second word; little-endian, as the layout assertion requires.
+            // SAFETY: SSE2 is always present on x86-64. `k <= i < 12`, so every store is inside
+            // the 12 slots the caller gives (the unaligned store needs no alignment), and the
+            // bytes written form a valid `Event` (see `put`).
+            unsafe {
+                let event = _mm_set_epi64x(hi as i64, t);
+                let base = o.cast::<__m128i>();
+                for i in 0..MAX_EVENTS_PER_WORD {
+                    let v = _mm_add_epi64(event, _mm_set_epi64x(i as i64, 0));
+                    _mm_storeu_si128(base.add(k), v);
+                    k += ((mask >> i) & 1) as usize;
+                }
             }
         }
+        #[cfg(not(target_arch = "x86_64"))]
+        for i in 0..MAX_EVENTS_PER_WORD {
+            // SAFETY: `k <= i < 12`: inside the 12 slots the caller gives.
+            unsafe { put(o.add(k), t, hi + i as u64) };
+            k += ((mask >> i) & 1) as usize;
+        }
+        k
+    }
+}
+
+/// The AVX-512 kernel: ADDR_X's second word by one `pdep`, and a vector word's 12 candidate
+/// events built in three 512-bit registers (4 events each), compressed to the set columns
+/// (`vpcompressq` register to register, not the slow compress-to-memory form) and written with
+/// three unaligned 64-byte stores, each starting where the previous group's kept events end.
+#[cfg(target_arch = "x86_64")]
+struct Avx512;
+
+#[cfg(target_arch = "x86_64")]
+impl Kernel for Avx512 {
+    #[inline(always)]
+    fn addr_x(w: u32) -> u64 {
+        // SAFETY: only called from `Evt3Decoder::run_avx512`, whose caller checked BMI2.
+        unsafe { std::arch::x86_64::_pdep_u64(w as u64, 0x1_0000_07FF) }
+    }
+
+    #[inline(always)]
+    unsafe fn expand(o: *mut MaybeUninit<Event>, t: i64, hi: u64, mask: u32) -> usize {
+        use std::arch::x86_64::{
+            _mm512_add_epi64, _mm512_mask_set1_epi64, _mm512_maskz_compress_epi64,
+            _mm512_set_epi64, _mm512_set1_epi64, _mm512_storeu_si512, _pdep_u32,
+        };
+        // SAFETY: only called from `Evt3Decoder::run_avx512`, whose caller checked AVX-512 F,
+        // BMI2 and POPCNT. Group `g` (columns 4g..4g+4) is stored at slot `before(g)`, the
+        // number of set bits of the columns below it, so at most `4 + 4` + 4 = 12 slots from
+        // `o`: inside the 12 slots the caller gives. Lanes are (t, hi + column) pairs in
+        // little-endian order, a valid `Event` each (see `put`); lanes past a group's count are
+        // zeros (maskz), overwritten later or past the batch's length.
+        unsafe {
+            // Lanes: t, hi, t, hi, ...
+            let ev = _mm512_mask_set1_epi64(_mm512_set1_epi64(t), 0xAA, hi as i64);
+            let g0 = _mm512_add_epi64(ev, _mm512_set_epi64(3, 0, 2, 0, 1, 0, 0, 0));
+            let g1 = _mm512_add_epi64(ev, _mm512_set_epi64(7, 0, 6, 0, 5, 0, 4, 0));
+            let g2 = _mm512_add_epi64(ev, _mm512_set_epi64(11, 0, 10, 0, 9, 0, 8, 0));
+            // Bit i of the mask selects lanes 2i and 2i + 1 (its event's two words).
+            let m = _pdep_u32(mask, 0x55_5555);
+            let m = m | m << 1;
+            let p = o.cast::<u8>();
+            let k0 = (mask & 0xF).count_ones() as usize;
+            let k1 = (mask & 0xFF).count_ones() as usize;
+            _mm512_storeu_si512(p.cast(), _mm512_maskz_compress_epi64(m as u8, g0));
+            _mm512_storeu_si512(
+                p.add(16 * k0).cast(),
+                _mm512_maskz_compress_epi64((m >> 8) as u8, g1),
+            );
+            _mm512_storeu_si512(
+                p.add(16 * k1).cast(),
+                _mm512_maskz_compress_epi64((m >> 16) as u8, g2),
+            );
+            mask.count_ones() as usize
+        }
+    }
+}
+
+/// The hot loop's row word in an EM row (no CD events): bit 63, which no `y << 16` has.
+const EM_ROW: u64 = 1 << 63;
+
+/// Counts one dropped ADDR_X event unless the row is an EM row (out of line: rare).
+#[cold]
+#[inline(never)]
+fn dropped(errors: u64, y_hi: u64) -> u64 {
+    errors + (y_hi != EM_ROW) as u64
+}
+
+/// Whether this CPU runs the [`Avx512`] kernel.
+fn simd_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx512f")
+            && std::arch::is_x86_feature_detected!("bmi2")
+            && std::arch::is_x86_feature_detected!("popcnt")
     }
     #[cfg(not(target_arch = "x86_64"))]
-    for i in 0..MAX_EVENTS_PER_WORD {
-        // SAFETY: `k <= i < 12 == slots.len()` (k grows by at most 1 per i).
-        put(unsafe { slots.get_unchecked_mut(k) }, t, hi + i as u64);
-        k += ((mask >> i) & 1) as usize;
+    {
+        false
     }
-    k
 }
 
 /// Decodes EVT 3.0 words into events. Knows nothing about USB or files; state carries across
@@ -124,6 +226,8 @@ pub struct Evt3Decoder {
     carry: Option<u8>,
     errors: u64,
     started: bool,
+    /// The [`Avx512`] kernel (the CPU has it and it was not switched off).
+    simd: bool,
 }
 
 impl Evt3Decoder {
@@ -143,7 +247,20 @@ impl Evt3Decoder {
             carry: None,
             errors: 0,
             started: false,
+            simd: simd_available(),
         }
+    }
+
+    /// The same decoder on the portable path only (no AVX-512 kernel, whatever the CPU): the
+    /// events are the same; tests and the fuzz target compare the two.
+    pub fn portable(mut self) -> Evt3Decoder {
+        self.simd = false;
+        self
+    }
+
+    /// Whether this decoder runs the AVX-512 kernel (x86-64 with AVX-512 F, BMI2 and POPCNT).
+    pub fn uses_simd(&self) -> bool {
+        self.simd
     }
 
     /// The current decoded time in µs, once a TIME_HIGH was seen.
@@ -153,15 +270,6 @@ impl Evt3Decoder {
 
     /// Decodes `words`; the caller guarantees room for [`MAX_EVENTS_PER_WORD`] events per word
     /// (in the batch's capacity and in the vector's spare capacity).
-    ///
-    /// The hot loop keeps the whole state in locals (registers) and matches on the word type;
-    /// an ADDR_X word writes its event into the next free slot and moves the slot index on only
-    /// when it is an in-sensor event of a CD row (a second branch, taken only for a dropped
-    /// event, counts it), vector words walk their set bits. No slot write is bounds-checked: each
-    /// word emits at most 12 events and `spare` has 12 slots per word. Measured against a fully branch-free loop (type selects by masks): that needed
-    /// about three times the instructions per word and was slower on the real files, whose word
-    /// patterns (ADDR_X, TIME_LOW, ADDR_Y, ...) the branch predictor learns. Triggers and vectors
-    /// that reach past the sensor go to [`Evt3Decoder::rare`], out of line.
     #[inline(always)]
     fn run(&mut self, mut words: &[[u8; 2]], out: &mut EventBatch) {
         if self.time_base.is_none() {
@@ -173,70 +281,91 @@ impl Evt3Decoder {
             (self.time_base, self.time) = (Some(b), b);
             words = &words[k + 1..];
         }
-        let lw = if self.width == 0 {
-            u32::MAX
-        } else {
-            self.width as u32
-        };
-        let lh = if self.height == 0 {
-            u32::MAX
-        } else {
-            self.height as u32
-        };
-        let lim = Limits {
-            w: lw,
-            h: lh,
-            vw: lw.min(1 << 16),
-        };
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: `simd` is only true when `simd_available` found the features.
+            unsafe { self.run_avx512(words, out) };
+            return;
+        }
+        self.run_with::<Portable>(words, out);
+    }
+
+    /// [`Evt3Decoder::run_with`] compiled with the [`Avx512`] kernel's features.
+    ///
+    /// # Safety
+    /// The CPU must have AVX-512 F, BMI2 and POPCNT.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx512f,bmi2,popcnt")]
+    unsafe fn run_avx512(&mut self, words: &[[u8; 2]], out: &mut EventBatch) {
+        self.run_with::<Avx512>(words, out);
+    }
+
+    /// The hot loop, after the first TIME_HIGH. It keeps the whole state in locals (registers).
+    /// ADDR_Y and ADDR_X words, most of every real stream, share one branch-free path: the
+    /// ADDR_X event is written into the next free slot for both, the output pointer moves on
+    /// only for an ADDR_X in a CD row inside the sensor (`x < x_lim`: the row's limit is the
+    /// sensor width for such a row, 0 otherwise), and the row state takes the ADDR_Y's values
+    /// by selects. A `match` (a jump per word) before measured the same per word on the EVK4
+    /// file, whose ADDR_Y, ADDR_X, TIME_LOW pattern repeats, and 1.5–1.7 times slower on the
+    /// EVK3 file, whose ADDR_X runs of any length end in a mispredicted jump each. The other
+    /// words go through a `match`; vector words write their events through the kernel. No
+    /// slot write is bounds-checked: each word emits at most 12 events and `spare` has 12
+    /// slots per word. A fully branch-free loop (all types selected by masks) needed about
+    /// three times the instructions per word and was slower on the real files. Triggers and
+    /// vectors in EM rows or reaching past the sensor go out of line.
+    #[inline(always)]
+    fn run_with<K: Kernel>(&mut self, words: &[[u8; 2]], out: &mut EventBatch) {
+        let lim = self.limits();
         // The whole time in one register: the offset and the loops are multiples of 2^24 µs and
         // the TIME_HIGH part a multiple of 2^12, so TIME_LOW and TIME_HIGH words replace bit
         // fields of it (a TIME_HIGH wrap adds one loop).
         let mut t = self.offset_us + self.time;
-        let (mut y, mut cd_row) = (self.y as u32, self.cd_row);
-        // The row already in place for the second word of an event (see `hi_word`).
-        let mut y_hi = hi_word(0, y, 0);
-        // A CD row inside the sensor: ADDR_X events of it are kept when x is inside too.
-        let mut row_ok = cd_row && y < lim.h;
-        let mut vec = VecState {
-            x_base: self.x_base,
-            polarity: self.polarity,
-            errors: 0,
+        // The row, already in place for the second word of an event (`y << 16`, see
+        // `hi_word`), or `EM_ROW` in an EM row.
+        let mut y_hi = if self.cd_row {
+            hi_word(0, self.y as u32, 0)
+        } else {
+            EM_ROW
         };
-        let mut n = 0usize;
+        let mut x_lim = lim.row(self.cd_row, self.y as u32);
+        // The vector base and polarity as a second word: x_base | polarity << 32.
+        let mut v_hi = hi_word(self.x_base as u32, 0, self.polarity.bit() as u32);
         let mut errors = 0u64;
         let len0 = out.events.len();
         let spare = &mut out.events.spare_capacity_mut()[..words.len() * MAX_EVENTS_PER_WORD];
+        let base = spare.as_mut_ptr();
+        // The next free slot. Every word moves it on by at most 12, so before word `j` (from
+        // 0) it is at most 12 j slots past `base`, and the word's up to 12 slots are inside
+        // `spare` (12 words.len() slots).
+        let mut o = base;
         for &pair in words {
             let w = u16::from_le_bytes(pair) as u32;
-            let kind = w >> 12;
-            let v = (w & 0xFFF) as i64;
             let x = w & 0x7FF;
-            match kind as u16 {
-                ty::ADDR_X => {
-                    // x | y << 16 | polarity bit (w's bit 11) << 32.
-                    // SAFETY: every word moves `n` on by at most 12, so before word `j` (from 0)
-                    // `n <= 12 j < 12 words.len() == spare.len()`.
-                    debug_assert!(n < spare.len());
-                    put(
-                        unsafe { spare.get_unchecked_mut(n) },
-                        t,
-                        y_hi | x as u64 | ((w & 0x800) as u64) << 21,
-                    );
-                    let keep = row_ok & (x < lim.w);
-                    n += keep as usize;
-                    // A branch, not a branch-free add: the counter lives on the stack (the loop
-                    // is short of registers) and an add to it per event chains every ADDR_X
-                    // word to the previous one through memory. Dropped events are rare.
-                    if !keep {
-                        errors += cd_row as u64;
-                    }
+            if w & 0xD000 == 0 {
+                // ADDR_Y (type 0) or ADDR_X (type 2), the words of most real streams, mixed in
+                // runs of any length: handled together without a branch between them (a
+                // jump per word mispredicts at the end of every ADDR_X run).
+                let is_x = w & 0x2000 != 0;
+                // ADDR_X's event, x | y << 16 | polarity bit (w's bit 11) << 32; written for
+                // ADDR_Y too, and then not kept.
+                // SAFETY: `o` has 12 slots of `spare` left (see above).
+                unsafe { put(o, t, y_hi | K::addr_x(w)) };
+                let keep = is_x & (x < x_lim);
+                // SAFETY: moves on by at most one slot of the 12.
+                o = unsafe { o.add(keep as usize) };
+                if is_x & !keep {
+                    // A dropped ADDR_X (rare): a call, so that the counter stays out of the
+                    // loop's registers and no add per word chains through memory.
+                    errors = dropped(errors, y_hi);
                 }
-                ty::ADDR_Y => {
-                    y = x;
-                    y_hi = hi_word(0, y, 0);
-                    cd_row = true;
-                    row_ok = x < lim.h;
-                }
+                // ADDR_Y: the new row, by selects, not branches.
+                let row_lim = select_unpredictable(x < lim.h, lim.w, 0);
+                y_hi = select_unpredictable(is_x, y_hi, hi_word(0, x, 0));
+                x_lim = select_unpredictable(is_x, x_lim, row_lim);
+                continue;
+            }
+            let v = (w & 0xFFF) as i64;
+            match (w >> 12) as u16 {
                 ty::TIME_LOW => t = (t & !0xFFF) | v,
                 ty::TIME_HIGH => {
                     let high = v << 12;
@@ -245,128 +374,117 @@ impl Evt3Decoder {
                         << 24;
                     t = (t & !(TIME_LOOP_US - 1)) + high + wrap;
                 }
-                ty::EM_ADDR_Y => {
-                    cd_row = false;
-                    row_ok = false;
-                }
-                ty::VECT_BASE_X => {
-                    vec.x_base = x as u16;
-                    vec.polarity = Polarity::from_bit(w & 0x800);
-                }
-                ty::VECT_12 | ty::VECT_8 => {
-                    let span = if kind as u16 == ty::VECT_12 { 12 } else { 8 };
+                ty::EM_ADDR_Y => (y_hi, x_lim) = (EM_ROW, 0),
+                ty::VECT_BASE_X => v_hi = K::addr_x(w),
+                kind @ (ty::VECT_12 | ty::VECT_8) => {
+                    let span = if kind == ty::VECT_12 { 12 } else { 8 };
                     let mask = w & ((1 << span) - 1);
-                    let x_base = vec.x_base;
-                    if row_ok && x_base as u32 + span <= lim.vw {
-                        // All 12 slots are written, whatever the mask (VECT_8 too: its bits
-                        // 8..11 are clear); the slot index moves on by each column's bit, so
-                        // there is no branch per event and no loop whose length follows the
-                        // mask. Slots past the final index are overwritten later or lie past
-                        // the batch's length.
-                        // SAFETY: as for ADDR_X, `n + 12 <= 12 (j + 1) <= spare.len()` before
-                        // word `j`, so the 12 slots are inside `spare`.
-                        debug_assert!(n + MAX_EVENTS_PER_WORD <= spare.len());
-                        let slots: &mut [_; MAX_EVENTS_PER_WORD] = unsafe {
-                            &mut *spare
-                                .as_mut_ptr()
-                                .add(n)
-                                .cast::<[MaybeUninit<Event>; MAX_EVENTS_PER_WORD]>()
-                        };
-                        // A slot that is kept has x = x_base + i < x_base + span <= 2^16, so
-                        // adding i to the word never carries out of the x field.
-                        let hi = y_hi | hi_word(x_base as u32, 0, vec.polarity.bit() as u32);
-                        let k = expand(slots, t, hi, mask);
-                        n += k;
-                        vec.x_base = x_base.wrapping_add(span as u16);
+                    // Columns up to 2^16 here (the decoder for any coordinate).
+                    if (v_hi & 0xFFFF) as u32 + span <= x_lim.min(1 << 16) {
+                        // A kept column has x = x_base + i < x_base + span <= 2^16, so adding
+                        // i to the word never carries out of the x field.
+                        // SAFETY: `o` has 12 slots of `spare` left (see above); `mask < 2^12`.
+                        let k = unsafe { K::expand(o, t, y_hi | v_hi, mask) };
+                        // SAFETY: `k <= 12`, the slots written.
+                        o = unsafe { o.add(k) };
+                        // x_base + span <= 2^16; a carry into bit 16 is the u16 wrap to 0.
+                        v_hi = (v_hi + span as u64) & !0x1_0000;
                     } else {
-                        n = Self::rare(w, t, y, cd_row, lim, n, spare, &mut vec, &mut out.triggers);
+                        // SAFETY: `o` is inside `spare`, at or after `base` (see above).
+                        let n = unsafe { o.offset_from(base) } as usize;
+                        let st = VecState {
+                            x_base: v_hi as u16,
+                            polarity: Polarity::from_bit((v_hi >> 32) as u32),
+                            errors,
+                        };
+                        let (n, st) = Self::rare_vector(w, t, y_hi, lim, n, spare, st);
+                        v_hi = (v_hi & !0xFFFF) | st.x_base as u64;
+                        errors = st.errors;
+                        // SAFETY: `rare_vector` returns `n` moved on by at most 12 (the events
+                        // of one word), so inside `spare` (see above).
+                        o = unsafe { base.add(n) };
                     }
                 }
-                ty::EXT_TRIGGER => {
-                    n = Self::rare(w, t, y, cd_row, lim, n, spare, &mut vec, &mut out.triggers);
-                }
+                ty::EXT_TRIGGER => Self::trigger(w, t, &mut out.triggers),
                 _ => {}
             }
         }
+        // SAFETY: `o` is inside `spare` (see above), at or after `base`.
+        let n = unsafe { o.offset_from(base) } as usize;
         // SAFETY: the first `n` slots of the spare capacity were written above (each slot below
-        // `n` was written before `n` moved past it), and `n <= spare.len()`.
+        // `o` was written before `o` moved past it), and `n <= spare.len()`.
         unsafe { out.events.set_len(len0 + n) };
         let time = t - self.offset_us;
         self.time_base = Some(time & !0xFFF);
-        (self.time, self.y, self.cd_row) = (time, y as u16, cd_row);
-        (self.x_base, self.polarity) = (vec.x_base, vec.polarity);
-        self.errors += errors + vec.errors;
+        self.time = time;
+        (self.y, self.cd_row) = ((y_hi >> 16) as u16, y_hi != EM_ROW);
+        self.x_base = v_hi as u16;
+        self.polarity = Polarity::from_bit((v_hi >> 32) as u32);
+        self.errors += errors;
     }
 
-    /// VECT_BASE_X, VECT_12, VECT_8 and EXT_TRIGGER words, with the per-event bounds checks the
-    /// hot loop leaves out (kept out of line).
+    /// An EXT_TRIGGER word (out of line: rare, and a `Vec` push in the loop costs registers).
+    #[inline(never)]
+    fn trigger(w: u32, t: i64, triggers: &mut Vec<TriggerEvent>) {
+        triggers.push(TriggerEvent {
+            t,
+            channel: ((w >> 8) & 0xF) as u8,
+            rising: w & 1 != 0,
+        });
+    }
+
+    /// The sensor bounds of the hot loop.
+    fn limits(&self) -> Limits {
+        let any = |d: u16| if d == 0 { u32::MAX } else { d as u32 };
+        Limits {
+            w: any(self.width),
+            h: any(self.height),
+        }
+    }
+
+    /// A VECT_12 or VECT_8 word in an EM row, in a row outside the sensor or with columns past
+    /// it, with the per-event bounds checks the hot loop leaves out (kept out of line). Returns
+    /// the slot index moved on by the events kept, and the state moved on by the word.
     #[inline(never)]
     #[allow(clippy::too_many_arguments)]
-    fn rare(
+    fn rare_vector(
         w: u32,
         t: i64,
-        y: u32,
-        cd_row: bool,
+        y_hi: u64,
         lim: Limits,
         mut n: usize,
         spare: &mut [MaybeUninit<Event>],
-        st: &mut VecState,
-        triggers: &mut Vec<TriggerEvent>,
-    ) -> usize {
-        let kind = (w >> 12) as u16;
-        let (mask, span) = match kind {
-            ty::VECT_BASE_X => {
-                st.x_base = (w & 0x7FF) as u16;
-                st.polarity = Polarity::from_bit(w & 0x800);
-                return n;
-            }
-            ty::EXT_TRIGGER => {
-                triggers.push(TriggerEvent {
-                    t,
-                    channel: ((w >> 8) & 0xF) as u8,
-                    rising: w & 1 != 0,
-                });
-                return n;
-            }
-            ty::VECT_12 => (w & 0xFFF, 12u16),
-            ty::VECT_8 => (w & 0xFF, 8u16),
-            _ => return n,
+        mut st: VecState,
+    ) -> (usize, VecState) {
+        let y = (y_hi >> 16) as u32 & 0xFFFF;
+        let (mask, span) = if w >> 12 == ty::VECT_12 as u32 {
+            (w & 0xFFF, 12u16)
+        } else {
+            (w & 0xFF, 8u16)
         };
-        if cd_row {
+        if y_hi != EM_ROW {
             // Every column of the word is written; the slot index moves on by the column's
             // valid bit (no branch per event).
             let (yy, x_base, polarity) = (y as u16, st.x_base, st.polarity);
             let slots = &mut spare[n..n + span as usize];
             let mut k = 0usize;
-            if y < lim.h && x_base as u32 + span as u32 <= lim.w {
-                for i in 0..span {
-                    slots[k].write(Event {
-                        t,
-                        x: x_base.wrapping_add(i),
-                        y: yy,
-                        polarity,
-                    });
-                    k += ((mask >> i) & 1) as usize;
-                }
-            } else {
-                for i in 0..span {
-                    let x = x_base.wrapping_add(i);
-                    let bit = (mask >> i) & 1 != 0;
-                    let inside = (x as u32) < lim.w && y < lim.h;
-                    slots[k].write(Event {
-                        t,
-                        x,
-                        y: yy,
-                        polarity,
-                    });
-                    k += (bit & inside) as usize;
-                    st.errors += (bit & !inside) as u64;
-                }
+            for i in 0..span {
+                let x = x_base.wrapping_add(i);
+                let bit = (mask >> i) & 1 != 0;
+                let inside = (x as u32) < lim.w && y < lim.h;
+                slots[k].write(Event {
+                    t,
+                    x,
+                    y: yy,
+                    polarity,
+                });
+                k += (bit & inside) as usize;
+                st.errors += (bit & !inside) as u64;
             }
             n += k;
         }
         st.x_base = st.x_base.wrapping_add(span);
-        n
+        (n, st)
     }
 }
 
@@ -375,8 +493,15 @@ impl Evt3Decoder {
 struct Limits {
     w: u32,
     h: u32,
-    /// `w`, at most 2^16: vector words whose columns reach past it take the out-of-line path.
-    vw: u32,
+}
+
+impl Limits {
+    /// The hot loop's `x_lim` for a row: the width for a CD row inside the sensor, 0 (nothing
+    /// kept in the loop) otherwise.
+    #[inline(always)]
+    fn row(self, cd_row: bool, y: u32) -> u32 {
+        if cd_row && y < self.h { self.w } else { 0 }
+    }
 }
 
 /// The state the out-of-line vector path reads and moves on.
@@ -803,10 +928,56 @@ mod tests {
         (ev, tr, errors)
     }
 
+    /// Decodes `bytes` cut into `chunk`-byte pieces, each decoded into batches of `cap` events
+    /// (so decoding also stops and resumes inside pieces), with `d`.
+    fn decode_pieces(
+        mut d: Evt3Decoder,
+        bytes: &[u8],
+        chunk: usize,
+        cap: usize,
+    ) -> (Vec<Event>, Vec<TriggerEvent>, u64) {
+        let mut b = EventBatch::with_capacity(CameraId::Left, cap);
+        let (mut got, mut trig) = (Vec::new(), Vec::new());
+        for piece in bytes.chunks(chunk) {
+            let mut rest = piece;
+            while !rest.is_empty() {
+                b.clear();
+                let n = d.decode(rest, &mut b);
+                assert!(b.events.len() <= cap);
+                got.extend_from_slice(&b.events);
+                trig.extend_from_slice(&b.triggers);
+                rest = &rest[n..];
+            }
+        }
+        (got, trig, d.errors())
+    }
+
+    /// The sensor sizes the properties run: 0 × 0 accepts any coordinate (vector bases run up
+    /// to 2^16 and wrap).
+    const DIMS: [(u16, u16); 3] = [(640, 480), (2048, 2048), (0, 0)];
+
+    fn limit(d: u16) -> u32 {
+        if d == 0 { u32::MAX } else { d as u32 }
+    }
+
+    #[test]
+    fn the_simd_kernel_is_used_where_the_cpu_has_it() {
+        let d = Evt3Decoder::new(640, 480);
+        assert_eq!(d.uses_simd(), simd_available());
+        assert!(!d.portable().uses_simd());
+        if !simd_available() {
+            eprintln!(
+                "this CPU lacks AVX-512 F/BMI2/POPCNT: the SIMD kernel is not exercised here, \
+                 the properties below check the portable path only"
+            );
+        }
+    }
+
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig { cases: 256, ..Default::default() })]
         /// Any words, any chunking, any batch size: the same events, triggers and error count as
-        /// the reference. Word types are drawn evenly so that vectors, EM rows, wraps and
+        /// the reference, on the default path (the SIMD kernel where the CPU has it) and on the
+        /// portable one. Word types are drawn evenly so that vectors, EM rows, wraps and
         /// out-of-sensor coordinates all occur.
         #[test]
         fn equals_the_reference_decoder(
@@ -815,28 +986,43 @@ mod tests {
             cap in 12usize..300,
             dims in 0usize..3,
         ) {
-            // 0 × 0 accepts any coordinate (vector bases run up to 2^16 and wrap).
-            let (w, h) = [(640u16, 480u16), (2048, 2048), (0, 0)][dims];
-            let any = |d: u16| if d == 0 { u32::MAX } else { d as u32 };
-            let (ev, tr, errors) = reference(&words, any(w), any(h));
+            let (w, h) = DIMS[dims];
+            let want = reference(&words, limit(w), limit(h));
             let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
-            let mut d = Evt3Decoder::new(w, h);
-            let mut b = EventBatch::with_capacity(CameraId::Left, cap);
-            let (mut got, mut trig) = (Vec::new(), Vec::new());
-            for piece in bytes.chunks(chunk) {
-                let mut rest = piece;
-                while !rest.is_empty() {
-                    b.clear();
-                    let n = d.decode(rest, &mut b);
-                    proptest::prop_assert!(b.events.len() <= cap);
-                    got.extend_from_slice(&b.events);
-                    trig.extend_from_slice(&b.triggers);
-                    rest = &rest[n..];
-                }
+            for d in [Evt3Decoder::new(w, h), Evt3Decoder::new(w, h).portable()] {
+                let simd = d.uses_simd();
+                let got = decode_pieces(d, &bytes, chunk, cap);
+                proptest::prop_assert_eq!(&got, &want, "simd kernel: {}", simd);
             }
-            proptest::prop_assert_eq!(got, ev);
-            proptest::prop_assert_eq!(trig, tr);
-            proptest::prop_assert_eq!(d.errors(), errors);
+        }
+
+        /// Streams dense in vector words (runs of VECT_12 and VECT_8 with random masks after
+        /// VECT_BASE_X, bases near and past the sensor's edge, EM rows, time steps, triggers),
+        /// cut at random byte offsets (inside words and between the words of one vector run)
+        /// into small batches: the SIMD kernel gives exactly the portable path's events,
+        /// triggers and error count, and both equal the reference decoder.
+        #[test]
+        fn simd_and_portable_paths_give_the_same_events(
+            raw in proptest::collection::vec(proptest::prelude::any::<u16>(), 1..4000),
+            chunk in 1usize..700,
+            cap in 12usize..200,
+            dims in 0usize..3,
+        ) {
+            // Type nibble from the top 4 bits: vectors most often.
+            const KINDS: [u16; 16] = [
+                ty::VECT_12, ty::VECT_12, ty::VECT_12, ty::VECT_12, ty::VECT_12, ty::VECT_8,
+                ty::VECT_8, ty::VECT_BASE_X, ty::VECT_BASE_X, ty::ADDR_Y, ty::ADDR_X,
+                ty::TIME_LOW, ty::TIME_HIGH, ty::EM_ADDR_Y, ty::EXT_TRIGGER, 0x7,
+            ];
+            let mut words = vec![ty::TIME_HIGH << 12];
+            words.extend(raw.iter().map(|&r| KINDS[(r >> 12) as usize] << 12 | (r & 0xFFF)));
+            let (w, h) = DIMS[dims];
+            let want = reference(&words, limit(w), limit(h));
+            let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
+            let simd = decode_pieces(Evt3Decoder::new(w, h), &bytes, chunk, cap);
+            let portable = decode_pieces(Evt3Decoder::new(w, h).portable(), &bytes, chunk, cap);
+            proptest::prop_assert_eq!(&simd, &portable);
+            proptest::prop_assert_eq!(&portable, &want);
         }
     }
 }
