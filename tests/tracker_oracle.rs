@@ -17,7 +17,7 @@ use pipeline::eval::umeyama;
 use pipeline::net::{SplitMix64, Uniforms};
 use pipeline::track::{
     EdgeRef, FeatureGrid, FrameOutcome, FrontEnd, FrontEndError, Intrinsics, PatchRef, Se3,
-    StampedPose, StereoGeometry, Tracker, TrackerConfig,
+    StampedPose, StateSet, StereoGeometry, Tracker, TrackerConfig,
 };
 use sim::{SimConfig, Simulator};
 
@@ -222,11 +222,14 @@ impl FrontEnd for Oracle {
         Ok(())
     }
 
+    fn remap_states(&mut self, _set: StateSet, _map: &[u32]) -> Result<(), FrontEndError> {
+        Ok(()) // No recurrent state (hidden_dim 0).
+    }
     fn update(
         &mut self,
+        _set: StateSet,
         edges: &[EdgeRef],
         coords: &[f32],
-        _hidden: &mut [f32],
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
@@ -275,8 +278,8 @@ impl FrontEnd for Oracle {
     fn stereo_refine(
         &mut self,
         patches: &[PatchRef],
+        _first_row: usize,
         _coords: &[f32],
-        _hidden: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
         for (q, pr) in patches.iter().enumerate() {

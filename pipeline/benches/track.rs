@@ -18,7 +18,7 @@ use criterion::{Criterion, criterion_group, criterion_main};
 use pipeline::track::synthetic::{SyntheticConfig, SyntheticProblem};
 use pipeline::track::{
     BaConfig, BundleAdjuster, EdgeRef, FeatureGrid, FrontEnd, FrontEndError, Intrinsics, PatchRef,
-    StampedPose, StereoGeometry, Tracker, TrackerConfig,
+    StampedPose, StateSet, StereoGeometry, Tracker, TrackerConfig,
 };
 
 #[path = "../../tests/common/counting_alloc.rs"]
@@ -68,11 +68,14 @@ impl FrontEnd for Constant {
     fn encode_right(&mut self, _slot: u32, _v: &[f32]) -> Result<(), FrontEndError> {
         Ok(())
     }
+    fn remap_states(&mut self, _set: StateSet, _map: &[u32]) -> Result<(), FrontEndError> {
+        Ok(()) // No recurrent state (hidden_dim 0).
+    }
     fn update(
         &mut self,
+        _set: StateSet,
         _e: &[EdgeRef],
         _c: &[f32],
-        _h: &mut [f32],
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
@@ -99,8 +102,8 @@ impl FrontEnd for Constant {
     fn stereo_refine(
         &mut self,
         _p: &[PatchRef],
+        _first_row: usize,
         _c: &[f32],
-        _h: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
         weight.fill(0.5);

@@ -9,6 +9,7 @@ use crate::GpuError;
 use crate::ctx::{AdapterSummary, Gpu, K, Precision, Step, Traffic, grid};
 use crate::weights::{ConvW, EncoderW, LinW, LnW, NetW};
 use pipeline::net::{f16_to_f32, f32_to_f16};
+use pipeline::track::FRESH_STATE;
 
 /// Sizes the engine allocates for, once, at construction.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -252,6 +253,8 @@ struct HostScratch {
     edges: Vec<u32>,
     inp_idx: Vec<i32>,
     heads: Vec<f32>,
+    /// A state remap's row map, as the gather kernel reads it (`−1` = fresh row).
+    state_map: Vec<i32>,
     /// fp16 bits of patches on their way to or from the device store.
     half: Vec<u16>,
 }
@@ -288,6 +291,7 @@ pub struct GpuEngine {
     patch_i: Step,
     staging: wgpu::Buffer,
     upd: UpdateRes,
+    banks: Vec<StateBank>,
     host: HostScratch,
     _enc: EncBufs,
     _scorer_bufs: [wgpu::Buffer; 4],
@@ -463,6 +467,7 @@ impl GpuEngine {
             patch_i,
             staging,
             upd,
+            banks: Vec::new(),
             host: HostScratch::default(),
             _enc: enc,
             _scorer_bufs: scorer_bufs,
@@ -944,7 +949,7 @@ impl GpuEngine {
     #[allow(clippy::too_many_arguments)]
     fn prepare_update(
         &mut self,
-        net: &[f32],
+        net: Option<&[f32]>,
         inp: Option<&[f32]>,
         edges: Edges<'_>,
         delta: &[f32],
@@ -965,7 +970,9 @@ impl GpuEngine {
                 Ok(())
             }
         };
-        check("net", net.len(), d)?;
+        if let Some(net) = net {
+            check("net", net.len(), d)?;
+        }
         if let Some(inp) = inp {
             check("inp", inp.len(), d)?;
         }
@@ -981,7 +988,9 @@ impl GpuEngine {
         }
         self.grow(e)?;
         let q = &self.gpu;
-        q.upload(&self.upd.net, 0, bytemuck::cast_slice(net));
+        if let Some(net) = net {
+            q.upload(&self.upd.net, 0, bytemuck::cast_slice(net));
+        }
         if let Some(inp) = inp {
             q.upload(&self.upd.inp, 0, bytemuck::cast_slice(inp));
         }
@@ -1043,32 +1052,58 @@ impl GpuEngine {
         Ok(e)
     }
 
+    /// Records and runs the update steps (after the correlation and the context gather, when
+    /// asked) for `e` edges, reads the heads back into `delta` / `weight`, and the hidden state
+    /// into `net` where it lives on the host; device states are copied into the operator's
+    /// buffer before the steps and back after them, never leaving the device.
+    #[allow(clippy::too_many_arguments)]
     fn finish_update(
         &mut self,
         e: usize,
-        net: &mut [f32],
+        net: NetRows<'_>,
         delta: &mut [f32],
         weight: &mut [f32],
         with_corr: bool,
         gather_inp: bool,
     ) -> Result<(), GpuError> {
         let mut enc = self.gpu.encoder();
+        let bytes = (e * self.dims.dim_inet * 4) as u64;
+        let bank = match net {
+            NetRows::Device { states, first } => {
+                let b = &self.banks[states.0];
+                let off = (first * self.dims.dim_inet * 4) as u64;
+                enc.copy_buffer_to_buffer(&b.bufs[b.cur], off, &self.upd.net, 0, bytes);
+                Some((&b.bufs[b.cur], off))
+            }
+            NetRows::Host(_) => None,
+        };
         let first = with_corr.then_some(&self.upd.corr_step);
         let inp = gather_inp.then_some(&self.upd.inp_step);
         self.gpu.record(
             &mut enc,
             first.into_iter().chain(inp).chain(&self.upd.steps),
         );
+        if let Some((buf, off)) = bank {
+            enc.copy_buffer_to_buffer(&self.upd.net, 0, buf, off, bytes);
+        }
         let heads = &mut self.host.heads[..4 * e];
-        self.gpu.finish_read(
-            enc,
-            &self.upd.staging,
-            &mut [
-                (&self.upd.net, 0, net),
-                (&self.upd.heads, 0, &mut heads[..]),
-            ],
-            "update operator",
-        )?;
+        match net {
+            NetRows::Host(net) => self.gpu.finish_read(
+                enc,
+                &self.upd.staging,
+                &mut [
+                    (&self.upd.net, 0, net),
+                    (&self.upd.heads, 0, &mut heads[..]),
+                ],
+                "update operator",
+            )?,
+            NetRows::Device { .. } => self.gpu.finish_read(
+                enc,
+                &self.upd.staging,
+                &mut [(&self.upd.heads, 0, &mut heads[..])],
+                "update operator",
+            )?,
+        }
         for (i, hrow) in heads.chunks_exact(4).enumerate() {
             delta[2 * i] = hrow[0];
             delta[2 * i + 1] = hrow[1];
@@ -1091,11 +1126,11 @@ impl GpuEngine {
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), GpuError> {
-        let e = self.prepare_update(net, Some(inp), edges, delta, weight, Some(corr))?;
+        let e = self.prepare_update(Some(net), Some(inp), edges, delta, weight, Some(corr))?;
         if e == 0 {
             return Ok(());
         }
-        self.finish_update(e, net, delta, weight, false, false)
+        self.finish_update(e, NetRows::Host(net), delta, weight, false, false)
     }
 
     /// Correlation and update in one submission: the correlation of `corr_edges` at `coords`
@@ -1112,13 +1147,15 @@ impl GpuEngine {
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), GpuError> {
-        check_corr_edges(corr_edges, &edges)?;
-        let e = self.prepare_update(net, Some(inp), edges, delta, weight, None)?;
-        if e == 0 {
-            return Ok(());
-        }
-        self.upload_corr_edges(corr_edges, coords)?;
-        self.finish_update(e, net, delta, weight, true, false)
+        self.correlate_and_update_with(
+            NetRows::Host(net),
+            Some(inp),
+            corr_edges,
+            coords,
+            edges,
+            delta,
+            weight,
+        )
     }
 
     /// [`GpuEngine::correlate_and_update`] with the context rows taken from the device's context
@@ -1134,25 +1171,160 @@ impl GpuEngine {
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), GpuError> {
+        self.correlate_and_update_with(
+            NetRows::Host(net),
+            None,
+            corr_edges,
+            coords,
+            edges,
+            delta,
+            weight,
+        )
+    }
+
+    /// Correlation and update with the hidden state where `net` says (host rows, or rows of a
+    /// device state bank, [`GpuEngine::new_states`]) and the context rows from `inp` or, when
+    /// `None`, gathered from the device's context store (row `corr_edges[e].patch`). With device
+    /// states only the edge arrays and coordinates go up and only the heads come down.
+    #[allow(clippy::too_many_arguments)]
+    pub fn correlate_and_update_with(
+        &mut self,
+        net: NetRows<'_>,
+        inp: Option<&[f32]>,
+        corr_edges: &[CorrEdge],
+        coords: &[f32],
+        edges: Edges<'_>,
+        delta: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), GpuError> {
         check_corr_edges(corr_edges, &edges)?;
-        let e = self.prepare_update(net, None, edges, delta, weight, None)?;
+        let host_net = match &net {
+            NetRows::Host(n) => Some(&n[..]),
+            NetRows::Device { states, first } => {
+                let rows = self.state_rows(*states)?;
+                if first + edges.len() > rows {
+                    return Err(GpuError::Config(format!(
+                        "update on state rows {first}..{} of a bank of {rows} rows",
+                        first + edges.len()
+                    )));
+                }
+                None
+            }
+        };
+        let e = self.prepare_update(host_net, inp, edges, delta, weight, None)?;
         if e == 0 {
             return Ok(());
         }
         // upload_corr_edges checks every patch index against the store.
         self.upload_corr_edges(corr_edges, coords)?;
-        let h = &mut self.host;
-        h.inp_idx.clear();
-        h.inp_idx.extend(corr_edges.iter().map(|c| c.patch as i32));
-        self.gpu
-            .upload(&self.upd.inp_idx, 0, bytemuck::cast_slice(&h.inp_idx));
+        if inp.is_none() {
+            let h = &mut self.host;
+            h.inp_idx.clear();
+            h.inp_idx.extend(corr_edges.iter().map(|c| c.patch as i32));
+            self.gpu
+                .upload(&self.upd.inp_idx, 0, bytemuck::cast_slice(&h.inp_idx));
+            let d = self.dims.dim_inet;
+            self.gpu.set(
+                &mut self.upd.inp_step,
+                p16(&[e as u32, d as u32]),
+                grid(e * d, 256),
+            );
+        }
+        self.finish_update(e, net, delta, weight, true, inp.is_none())
+    }
+
+    /// A new, empty bank of recurrent states on the device (`[rows][dim_inet]`), with room for
+    /// `capacity` rows (it grows past them). Banks live as long as the engine.
+    pub fn new_states(&mut self, capacity: usize) -> Result<StatesId, GpuError> {
+        let bank = StateBank::new(&self.gpu, capacity.max(1), self.dims.dim_inet)?;
+        self.banks.push(bank);
+        Ok(StatesId(self.banks.len() - 1))
+    }
+
+    /// Rows of a state bank.
+    pub fn state_rows(&self, states: StatesId) -> Result<usize, GpuError> {
+        self.banks
+            .get(states.0)
+            .map(|b| b.rows)
+            .ok_or_else(|| GpuError::Config(format!("no state bank {}", states.0)))
+    }
+
+    /// Rebuilds a state bank from a new-from-old row map, on the device
+    /// ([`FrontEnd::remap_states`](pipeline::track::FrontEnd::remap_states) semantics: row `w`
+    /// becomes old row `map[w]`, or zeros for [`FRESH_STATE`]). Keeping a prefix and appending
+    /// fresh rows (or truncating) is a buffer clear and uploads nothing; any other map uploads
+    /// 4 bytes per row and runs one gather kernel into the bank's second buffer. Nothing is
+    /// waited for: later submissions see the result.
+    pub fn remap_states(&mut self, states: StatesId, map: &[u32]) -> Result<(), GpuError> {
+        let rows = self.state_rows(states)?;
         let d = self.dims.dim_inet;
-        self.gpu.set(
-            &mut self.upd.inp_step,
-            p16(&[e as u32, d as u32]),
-            grid(e * d, 256),
-        );
-        self.finish_update(e, net, delta, weight, true, true)
+        if let Some((w, &r)) = map
+            .iter()
+            .enumerate()
+            .find(|&(_, &r)| r != FRESH_STATE && r as usize >= rows)
+        {
+            return Err(GpuError::Config(format!(
+                "state map: new row {w} names old row {r}, the bank has {rows} rows"
+            )));
+        }
+        let n = map.len();
+        let keep = map
+            .iter()
+            .enumerate()
+            .take_while(|&(w, &r)| r as usize == w)
+            .count();
+        self.banks[states.0].reserve(&self.gpu, n, d)?;
+        let b = &mut self.banks[states.0];
+        let mut enc = self.gpu.encoder();
+        if map[keep..].iter().all(|&r| r == FRESH_STATE) {
+            if n > keep {
+                enc.clear_buffer(
+                    &b.bufs[b.cur],
+                    (keep * d * 4) as u64,
+                    Some(((n - keep) * d * 4) as u64),
+                );
+            }
+        } else {
+            let h = &mut self.host.state_map;
+            h.clear();
+            h.extend(map.iter().map(|&r| r as i32)); // FRESH_STATE (u32::MAX) → −1
+            self.gpu.upload(&b.map, 0, bytemuck::cast_slice(h));
+            let step = &mut b.steps[b.cur];
+            self.gpu
+                .set(step, p16(&[n as u32, d as u32]), grid(n * d, 256));
+            self.gpu.record(&mut enc, [&*step]);
+            b.cur ^= 1;
+        }
+        b.rows = n;
+        self.gpu.queue.submit([enc.finish()]);
+        self.gpu.check("remapping recurrent states")
+    }
+
+    /// Reads rows `first..first + out.len() / dim_inet` of a state bank back (tests and
+    /// diagnostics; allocates a read-back buffer per call).
+    pub fn read_states(
+        &mut self,
+        states: StatesId,
+        first: usize,
+        out: &mut [f32],
+    ) -> Result<(), GpuError> {
+        let rows = self.state_rows(states)?;
+        let d = self.dims.dim_inet;
+        if !out.len().is_multiple_of(d) || first + out.len() / d > rows {
+            return Err(GpuError::Config(format!(
+                "reading {} values from state row {first} of a bank of {rows} rows of {d}",
+                out.len()
+            )));
+        }
+        let b = &self.banks[states.0];
+        let staging = self.gpu.staging(out.len());
+        let enc = self.gpu.encoder();
+        self.gpu.finish_read(
+            enc,
+            &staging,
+            &mut [(&b.bufs[b.cur], first * d, out)],
+            "reading recurrent states",
+        )
     }
 
     /// Bytes uploaded to and read back from the device since it was opened (take differences
@@ -1175,6 +1347,80 @@ impl HostScratch {
         self.edges.reserve(2 * e);
         self.inp_idx.reserve(e);
         self.heads.resize(4 * e, 0.0);
+    }
+}
+
+/// Where an update call's hidden state lives.
+pub enum NetRows<'a> {
+    /// On the host (`[E][dim_inet]`): it goes up before the call and comes back after it.
+    Host(&'a mut [f32]),
+    /// Rows `first..first + E` of a device state bank: they stay on the device.
+    Device {
+        /// The bank.
+        states: StatesId,
+        /// Its first row the call uses.
+        first: usize,
+    },
+}
+
+/// A device state bank of a [`GpuEngine`] ([`GpuEngine::new_states`]).
+#[derive(Copy, Clone, Debug, PartialEq, Eq)]
+pub struct StatesId(usize);
+
+/// One bank of recurrent states: `rows` rows of `dim` in `bufs[cur]`; a remap gathers into the
+/// other buffer (`steps[cur]` reads `bufs[cur]`) and flips `cur`.
+struct StateBank {
+    bufs: [wgpu::Buffer; 2],
+    map: wgpu::Buffer,
+    steps: [Step; 2],
+    cur: usize,
+    rows: usize,
+    cap: usize,
+}
+
+impl StateBank {
+    fn new(gpu: &Gpu, cap: usize, d: usize) -> Result<StateBank, GpuError> {
+        let bufs = [
+            gpu.buf("states a", cap * d, None)?,
+            gpu.buf("states b", cap * d, None)?,
+        ];
+        let map = gpu.buf("state map", cap, None)?;
+        let z = [0u32; 16];
+        let steps = [
+            gpu.step(K::Gather, z, &[&bufs[0], &map, &bufs[1]], (0, 0, 0)),
+            gpu.step(K::Gather, z, &[&bufs[1], &map, &bufs[0]], (0, 0, 0)),
+        ];
+        Ok(StateBank {
+            bufs,
+            map,
+            steps,
+            cur: 0,
+            rows: 0,
+            cap,
+        })
+    }
+
+    /// Room for `n` rows: past the capacity, new buffers (twice the size, or `n`) with the
+    /// current rows copied over on the device.
+    fn reserve(&mut self, gpu: &Gpu, n: usize, d: usize) -> Result<(), GpuError> {
+        if n <= self.cap {
+            return Ok(());
+        }
+        let mut grown = StateBank::new(gpu, n.max(2 * self.cap), d)?;
+        let mut enc = gpu.encoder();
+        if self.rows > 0 {
+            enc.copy_buffer_to_buffer(
+                &self.bufs[self.cur],
+                0,
+                &grown.bufs[0],
+                0,
+                (self.rows * d * 4) as u64,
+            );
+        }
+        gpu.queue.submit([enc.finish()]);
+        grown.rows = self.rows;
+        *self = grown;
+        gpu.check("growing a state bank")
     }
 }
 

@@ -3,15 +3,18 @@
 //! grids go up and the score map comes down (patch selection runs on the CPU, as in
 //! [`DevoFrontEnd`](pipeline::track::DevoFrontEnd)) and the centres of the new patches go up.
 //! The context vectors of every patch stay in a device store (the update gathers its `inp` rows
-//! there); per update call the edge arrays, coordinates and hidden states go up and the hidden
-//! states and heads come down. The hidden states cross because the tracker owns them (it
-//! reorders, adds and drops edges between calls; [`FrontEnd::update`] takes them as a slice).
+//! there), and so do the recurrent states: one device bank per [`StateSet`], rebuilt on the
+//! device when the tracker adds, drops or reorders edges ([`FrontEnd::remap_states`]: a buffer
+//! clear for appends, else a 4-byte-per-row map and one gather kernel). Per update call only the
+//! edge arrays and coordinates go up and only the heads (`delta`, `weight`) come down.
 //! [`GpuFrontEnd::traffic`] counts the bytes.
 
 use pipeline::net::{CorrEdge, DevoNet, Edges, PatchSelector, SplitMix64, StateDict};
-use pipeline::track::{EdgeRef, FeatureGrid, FrontEnd, FrontEndError, PatchRef};
+use pipeline::track::{
+    EdgeRef, FeatureGrid, FrontEnd, FrontEndError, HostStates, PatchRef, StateSet,
+};
 
-use crate::{GpuConfig, GpuEngine, GpuError, Traffic};
+use crate::{GpuConfig, GpuEngine, GpuError, NetRows, StatesId, Traffic};
 
 impl From<GpuError> for FrontEndError {
     fn from(e: GpuError) -> FrontEndError {
@@ -48,6 +51,11 @@ pub struct GpuFrontEnd {
     bm_coords: Vec<f32>,
     bm_out: Vec<f32>,
     delta_scratch: Vec<f32>,
+    /// The device state banks, per [`StateSet::index`] (opened in [`FrontEnd::prepare`]).
+    banks: Option<[StatesId; 3]>,
+    /// The recurrent states on the host instead, only when
+    /// [`GpuFrontEnd::set_resident_states`] turned the device banks off.
+    host_states: Option<HostStates>,
 }
 
 impl GpuFrontEnd {
@@ -83,7 +91,56 @@ impl GpuFrontEnd {
             bm_coords: Vec::new(),
             bm_out: Vec::new(),
             delta_scratch: Vec::new(),
+            banks: None,
+            host_states: None,
         })
+    }
+
+    /// `false` (before [`FrontEnd::prepare`]): the recurrent states live on the host and cross
+    /// to the device and back on every update call, as before the device banks; the results
+    /// are the same (the comparison and the traffic measurement use it). Default `true`.
+    pub fn set_resident_states(&mut self, resident: bool) {
+        self.host_states = (!resident).then(|| HostStates::new(self.grid.hidden_dim));
+    }
+
+    /// Reads rows `first..first + out.len() / hidden_dim` of state set `set` (from the device,
+    /// or the host with the banks off): tests and diagnostics.
+    pub fn read_states(
+        &mut self,
+        set: StateSet,
+        first: usize,
+        out: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        if let Some(h) = &self.host_states {
+            let d = h.dim();
+            let src = h
+                .get(set)
+                .get(first * d..first * d + out.len())
+                .ok_or_else(|| {
+                    FrontEndError::Other(format!("{set:?} states: rows past the set"))
+                })?;
+            out.copy_from_slice(src);
+            return Ok(());
+        }
+        let id = self.bank(set)?;
+        Ok(self.eng()?.read_states(id, first, out)?)
+    }
+
+    /// Rows of state set `set`.
+    pub fn state_rows(&self, set: StateSet) -> Result<usize, FrontEndError> {
+        match (&self.host_states, &self.engine) {
+            (Some(h), _) => Ok(h.rows(set)),
+            (None, Some(e)) => Ok(e.state_rows(self.bank(set)?)?),
+            (None, None) => Err(FrontEndError::Other(
+                "GPU front end used before prepare".into(),
+            )),
+        }
+    }
+
+    fn bank(&self, set: StateSet) -> Result<StatesId, FrontEndError> {
+        self.banks
+            .map(|b| b[set.index()])
+            .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))
     }
 
     /// `false` (before [`FrontEnd::prepare`]): the context vectors of new patches come down to
@@ -124,62 +181,61 @@ impl GpuFrontEnd {
     }
 
     /// Runs correlation + update on the device for the edges in `cedges` (their `inp` rows
-    /// gathered on the device, or on the host with the store off).
+    /// gathered on the device, or on the host with the store off), on rows `first..` of `set`.
     fn run(
         &mut self,
+        set: StateSet,
+        first: usize,
         coords: &[f32],
-        hidden: &mut [f32],
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
-        let edges = Edges {
-            ii: &self.ii,
-            jj: &self.jj,
-            kk: &self.kk,
+        let e = self.cedges.len();
+        let d = self.grid.hidden_dim;
+        if self.host_context {
+            if self.inp.len() < e * d {
+                self.inp.resize(e * d, 0.0);
+            }
+            for (i, edge) in self.cedges.iter().enumerate() {
+                let src = self
+                    .imap
+                    .get(edge.patch * d..(edge.patch + 1) * d)
+                    .ok_or_else(|| {
+                        FrontEndError::Other(format!("patch {} outside the store", edge.patch))
+                    })?;
+                self.inp[i * d..(i + 1) * d].copy_from_slice(src);
+            }
+        }
+        let mut host_states = self.host_states.take();
+        let net = match &mut host_states {
+            Some(h) => h.rows_mut(set, first, e).map(NetRows::Host),
+            None => self
+                .bank(set)
+                .map(|states| NetRows::Device { states, first }),
         };
-        if !self.host_context {
+        let r = net.and_then(|net| {
+            let edges = Edges {
+                ii: &self.ii,
+                jj: &self.jj,
+                kk: &self.kk,
+            };
+            let inp = self.host_context.then(|| &self.inp[..e * d]);
             let engine = self
                 .engine
                 .as_mut()
                 .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
-            engine.correlate_and_update_resident(
-                hidden,
+            Ok(engine.correlate_and_update_with(
+                net,
+                inp,
                 &self.cedges,
                 coords,
                 edges,
                 delta,
                 weight,
-            )?;
-            return Ok(());
-        }
-        let e = self.cedges.len();
-        let d = self.grid.hidden_dim;
-        if self.inp.len() < e * d {
-            self.inp.resize(e * d, 0.0);
-        }
-        for (i, edge) in self.cedges.iter().enumerate() {
-            let src = self
-                .imap
-                .get(edge.patch * d..(edge.patch + 1) * d)
-                .ok_or_else(|| {
-                    FrontEndError::Other(format!("patch {} outside the store", edge.patch))
-                })?;
-            self.inp[i * d..(i + 1) * d].copy_from_slice(src);
-        }
-        let engine = self
-            .engine
-            .as_mut()
-            .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
-        engine.correlate_and_update(
-            hidden,
-            &self.inp[..e * d],
-            &self.cedges,
-            coords,
-            edges,
-            delta,
-            weight,
-        )?;
-        Ok(())
+            )?)
+        });
+        self.host_states = host_states;
+        r
     }
 }
 
@@ -214,6 +270,17 @@ impl FrontEnd for GpuFrontEnd {
         } else {
             Vec::new()
         };
+        let mut engine = engine;
+        if self.host_states.is_some() {
+            self.host_states = Some(HostStates::new(d));
+            self.banks = None;
+        } else {
+            self.banks = Some([
+                engine.new_states(self.max_edges.max(1))?,
+                engine.new_states(slots * patches_per_frame)?,
+                engine.new_states(patches_per_frame)?,
+            ]);
+        }
         self.engine = Some(engine);
         Ok(self.grid)
     }
@@ -266,11 +333,19 @@ impl FrontEnd for GpuFrontEnd {
         Ok(r?)
     }
 
+    fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
+        if let Some(h) = &mut self.host_states {
+            return h.remap(set, map);
+        }
+        let id = self.bank(set)?;
+        Ok(self.eng()?.remap_states(id, map)?)
+    }
+
     fn update(
         &mut self,
+        set: StateSet,
         edges: &[EdgeRef],
         coords: &[f32],
-        hidden: &mut [f32],
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
@@ -291,7 +366,7 @@ impl FrontEnd for GpuFrontEnd {
             self.jj.push(e.jj);
             self.kk.push(kk);
         }
-        self.run(coords, hidden, delta, weight)
+        self.run(set, 0, coords, delta, weight)
     }
 
     fn stereo_scores(
@@ -344,8 +419,8 @@ impl FrontEnd for GpuFrontEnd {
     fn stereo_refine(
         &mut self,
         patches: &[PatchRef],
+        first_row: usize,
         coords: &[f32],
-        hidden: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
         let m = self.m;
@@ -370,9 +445,10 @@ impl FrontEnd for GpuFrontEnd {
         }
         let mut delta = std::mem::take(&mut self.delta_scratch);
         // Two passes at the same coordinates; the second pass's weight is the one used.
+        let s = StateSet::Stereo;
         let r = self
-            .run(coords, hidden, &mut delta[..2 * p], weight)
-            .and_then(|()| self.run(coords, hidden, &mut delta[..2 * p], weight));
+            .run(s, first_row, coords, &mut delta[..2 * p], weight)
+            .and_then(|()| self.run(s, first_row, coords, &mut delta[..2 * p], weight));
         self.delta_scratch = delta;
         r
     }

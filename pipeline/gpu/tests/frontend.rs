@@ -3,7 +3,10 @@
 //! only when the machine has no GPU adapter at all.
 
 use pipeline::net::{DevoNet, StateDict, Tensor, Threads};
-use pipeline::track::{DevoFrontEnd, EdgeRef, FrontEnd, PatchRef};
+use pipeline::track::{
+    DevoFrontEnd, EdgeRef, FRESH_STATE, FeatureGrid, FrontEnd, FrontEndError, Intrinsics, PatchRef,
+    StateSet, StereoGeometry, Tracker, TrackerConfig,
+};
 use pipeline_gpu::GpuFrontEnd;
 
 #[path = "../../../tests/common/net_fixtures.rs"]
@@ -70,22 +73,77 @@ fn gpu_front_end_matches_the_cpu_front_end() {
     }
     let e = edges.len();
     let d = gc.hidden_dim;
-    let (mut hc, mut hg) = (vec![0.0; e * d], vec![0.0; e * d]);
+    let t = StateSet::Temporal;
+    let mut hg = vec![0.0; e * d];
     let (mut dc, mut dg, mut wc, mut wg) = (
         vec![0.0; 2 * e],
         vec![0.0; 2 * e],
         vec![0.0; 2 * e],
         vec![0.0; 2 * e],
     );
+    cpu.remap_states(t, &vec![FRESH_STATE; e]).unwrap();
+    gpu.remap_states(t, &vec![FRESH_STATE; e]).unwrap();
     for _ in 0..2 {
-        cpu.update(&edges, &coords, &mut hc, &mut dc, &mut wc)
-            .unwrap();
-        gpu.update(&edges, &coords, &mut hg, &mut dg, &mut wg)
-            .unwrap();
+        cpu.update(t, &edges, &coords, &mut dc, &mut wc).unwrap();
+        gpu.update(t, &edges, &coords, &mut dg, &mut wg).unwrap();
     }
-    check("update hidden (2 iterations)", &hg, &hc);
+    gpu.read_states(t, 0, &mut hg).unwrap();
+    check("update hidden (2 iterations)", &hg, cpu.states().get(t));
     check("update delta", &dg, &dc);
     check("update weight", &wg, &wc);
+    // The edge list changes as the tracker's does: rows dropped from the middle, moved, and new
+    // rows appended; both front ends keep the survivors' states and carry on alike.
+    let map: Vec<u32> = (0..e as u32)
+        .filter(|r| r % 3 != 1)
+        .rev()
+        .chain([FRESH_STATE; 3])
+        .collect();
+    let edges2: Vec<EdgeRef> = map
+        .iter()
+        .map(|&r| edges[if r == FRESH_STATE { 0 } else { r as usize }])
+        .collect();
+    let coords2: Vec<f32> = map
+        .iter()
+        .flat_map(|&r| {
+            let r = if r == FRESH_STATE { 0 } else { r as usize };
+            coords[r * 18..(r + 1) * 18].iter().map(|c| c + 0.1)
+        })
+        .collect();
+    let before_c = cpu.states().get(t).to_vec();
+    cpu.remap_states(t, &map).unwrap();
+    gpu.remap_states(t, &map).unwrap();
+    let e2 = map.len();
+    let mut hg2 = vec![0.0; e2 * d];
+    gpu.read_states(t, 0, &mut hg2).unwrap();
+    for (w, &r) in map.iter().enumerate() {
+        let (rc, rg) = (
+            &cpu.states().get(t)[w * d..(w + 1) * d],
+            &hg2[w * d..(w + 1) * d],
+        );
+        if r == FRESH_STATE {
+            assert!(rc.iter().chain(rg).all(|&v| v == 0.0), "row {w}: fresh");
+        } else {
+            let r = r as usize;
+            assert_eq!(rc, &before_c[r * d..(r + 1) * d], "CPU row {w} ← {r}");
+            assert_eq!(rg, &hg[r * d..(r + 1) * d], "GPU row {w} ← {r}");
+        }
+    }
+    let (mut dc, mut dg, mut wc, mut wg) = (
+        vec![0.0; 2 * e2],
+        vec![0.0; 2 * e2],
+        vec![0.0; 2 * e2],
+        vec![0.0; 2 * e2],
+    );
+    cpu.update(t, &edges2, &coords2, &mut dc, &mut wc).unwrap();
+    gpu.update(t, &edges2, &coords2, &mut dg, &mut wg).unwrap();
+    gpu.read_states(t, 0, &mut hg2).unwrap();
+    check("update hidden after the remap", &hg2, cpu.states().get(t));
+    check("update delta after the remap", &dg, &dc);
+    // A map past the set's rows is an error on both, and changes nothing.
+    assert!(cpu.remap_states(t, &[e2 as u32]).is_err());
+    assert!(gpu.remap_states(t, &[e2 as u32]).is_err());
+    assert_eq!(gpu.state_rows(t).unwrap(), e2);
+    assert_eq!(cpu.states().rows(t), e2);
     // Stereo block matching and refinement on slot 0's patches.
     let patches: Vec<PatchRef> = (0..m)
         .map(|p| PatchRef {
@@ -101,14 +159,27 @@ fn gpu_front_end_matches_the_cpu_front_end() {
     gpu.stereo_scores(&patches, &offsets, &mut sg).unwrap();
     check("stereo scores", &sg, &sc);
     let sc_coords: Vec<f32> = coords[..m * 18].iter().map(|c| c - 0.6).collect();
-    let (mut hc, mut hg) = (vec![0.0; m * d], vec![0.0; m * d]);
+    // Stereo states: a fresh block of 2·M rows, the patches' rows being the second half.
+    let st = StateSet::Stereo;
+    let mut hg = vec![0.0; m * d];
     let (mut wc, mut wg) = (vec![0.0; 2 * m], vec![0.0; 2 * m]);
-    cpu.stereo_refine(&patches, &sc_coords, &mut hc, &mut wc)
-        .unwrap();
-    gpu.stereo_refine(&patches, &sc_coords, &mut hg, &mut wg)
-        .unwrap();
-    check("stereo refine hidden", &hg, &hc);
+    cpu.remap_states(st, &vec![FRESH_STATE; 2 * m]).unwrap();
+    gpu.remap_states(st, &vec![FRESH_STATE; 2 * m]).unwrap();
+    cpu.stereo_refine(&patches, m, &sc_coords, &mut wc).unwrap();
+    gpu.stereo_refine(&patches, m, &sc_coords, &mut wg).unwrap();
+    gpu.read_states(st, m, &mut hg).unwrap();
+    check("stereo refine hidden", &hg, &cpu.states().get(st)[m * d..]);
     check("stereo refine weight", &wg, &wc);
+    assert!(cpu.states().get(st)[..m * d].iter().all(|&v| v == 0.0));
+    // Rows past the set are an error, not a panic.
+    assert!(
+        gpu.stereo_refine(&patches, m + 1, &sc_coords, &mut wg)
+            .is_err()
+    );
+    assert!(
+        cpu.stereo_refine(&patches, m + 1, &sc_coords, &mut wc)
+            .is_err()
+    );
     // Bad slots are errors, not panics.
     assert!(gpu.encode_right(7, &v1).is_err());
 }
@@ -177,11 +248,14 @@ fn resident_context_gives_the_same_bits_and_crosses_fewer_bytes() {
         let e = edges.len();
         let (mut hid, mut delta, mut weight) =
             (vec![0.0; e * d], vec![0.0; 2 * e], vec![0.0; 2 * e]);
+        let t = StateSet::Temporal;
+        f.remap_states(t, &vec![FRESH_STATE; e]).unwrap(); // A buffer clear: no bytes.
         for _ in 0..3 {
-            f.update(&edges, &coords, &mut hid, &mut delta, &mut weight)
+            f.update(t, &edges, &coords, &mut delta, &mut weight)
                 .unwrap();
         }
         let t_upd = f.traffic();
+        f.read_states(t, 0, &mut hid).unwrap();
         outs.push((centres, hid, delta, weight));
         traffic.push((t_enc.since(t0), t_upd.since(t_enc), e));
     }
@@ -209,5 +283,163 @@ fn resident_context_gives_the_same_bits_and_crosses_fewer_bytes() {
         upd_r.down_bytes,
         enc_h.down_bytes,
         enc_r.down_bytes
+    );
+}
+
+/// Counts the state rows the update operator runs on (the rows a host-state front end sends up
+/// and reads back).
+struct Counting {
+    inner: GpuFrontEnd,
+    rows: usize,
+}
+
+impl FrontEnd for Counting {
+    fn prepare(
+        &mut self,
+        w: usize,
+        h: usize,
+        m: usize,
+        s: usize,
+    ) -> Result<FeatureGrid, FrontEndError> {
+        self.inner.prepare(w, h, m, s)
+    }
+    fn encode_left(
+        &mut self,
+        slot: u32,
+        t: i64,
+        v: &[f32],
+        c: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        self.inner.encode_left(slot, t, v, c)
+    }
+    fn encode_right(&mut self, slot: u32, v: &[f32]) -> Result<(), FrontEndError> {
+        self.inner.encode_right(slot, v)
+    }
+    fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
+        self.inner.remap_states(set, map)
+    }
+    fn update(
+        &mut self,
+        set: StateSet,
+        e: &[EdgeRef],
+        c: &[f32],
+        d: &mut [f32],
+        w: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        self.rows += e.len();
+        self.inner.update(set, e, c, d, w)
+    }
+    fn stereo_scores(
+        &mut self,
+        p: &[PatchRef],
+        o: &[f32],
+        s: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        self.inner.stereo_scores(p, o, s)
+    }
+    fn stereo_refine(
+        &mut self,
+        p: &[PatchRef],
+        first_row: usize,
+        c: &[f32],
+        w: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        self.rows += 2 * p.len(); // Two operator passes.
+        self.inner.stereo_refine(p, first_row, c, w)
+    }
+}
+
+/// The whole tracker with the recurrent states in device banks against the same tracker with
+/// them on the host (the behaviour before the banks): the same trajectory bit for bit through
+/// appends, removal of old edges, keyframe removal and retirement, and no hidden state crossing
+/// the bus — the host-state run reads back exactly `rows × dim_inet × 4` bytes more, `rows`
+/// being every state row the update operator ran on.
+#[test]
+fn tracker_keeps_hidden_states_on_the_device() {
+    let bytes = data("small_checkpoint.pth");
+    let sd = StateDict::from_bytes(&bytes).unwrap();
+    let (w, h) = (96, 64);
+    let cfg = TrackerConfig {
+        patches_per_frame: 8,
+        patch_lifetime: 3,
+        removal_window: 5,
+        optimization_window: 4,
+        init_frames: 3,
+        motion_probe_thresh: 0.0,
+        keyframe_thresh: 2.0,
+        ..TrackerConfig::default()
+    };
+    let intr = Intrinsics {
+        fx: 80.0,
+        fy: 80.0,
+        cx: 48.0,
+        cy: 32.0,
+    };
+    let geom = StereoGeometry {
+        left: intr,
+        right: intr,
+        baseline_m: 0.1,
+        width: w,
+        height: h,
+    };
+    let io = net_fixtures::io("small_io.safetensors");
+    let v0: &Tensor = &io["voxels"];
+    let frames = 16;
+    let mut runs = Vec::new();
+    for resident in [true, false] {
+        let mut inner = GpuFrontEnd::new(sd.clone(), 42, 64).unwrap();
+        inner.set_resident_states(resident);
+        let fe = Counting { inner, rows: 0 };
+        let mut tr = match Tracker::new(cfg.clone(), geom, fe) {
+            Ok(t) => t,
+            Err(e) if e.to_string().contains("no GPU adapter") => {
+                eprintln!("no Vulkan/Metal/DX12 adapter on this machine, test skipped: {e}");
+                return;
+            }
+            Err(e) => panic!("{e}"),
+        };
+        let (mut shrank, mut initialised, mut kfs_max) = (0, 0, 0);
+        let mut last_edges = 0;
+        for f in 0..frames {
+            let n = v0.data.len();
+            let l: Vec<f32> = (0..n).map(|i| v0.data[(i + 37 * f) % n]).collect();
+            let r: Vec<f32> = (0..n)
+                .map(|i| 0.9 * v0.data[(i + 37 * f + 3) % n])
+                .collect();
+            let rep = tr.step(100_000 * (f as i64 + 1), &l, &r).unwrap();
+            assert!(!rep.lost, "frame {f}");
+            initialised += usize::from(rep.initialised);
+            shrank += usize::from(rep.edges < last_edges);
+            last_edges = rep.edges;
+            kfs_max = kfs_max.max(rep.keyframes);
+        }
+        let traffic = tr.front_end().inner.traffic();
+        let rows = tr.front_end().rows;
+        let live = tr.front_end().inner.state_rows(StateSet::Temporal).unwrap();
+        assert_eq!(live, tr.edges(), "temporal state rows = edges");
+        eprintln!(
+            "resident states {resident}: {} KB up, {} KB down per frame; {rows} state rows updated, \
+             {initialised} initialised frames, edge count fell {shrank} times, up to {kfs_max} keyframes",
+            traffic.up_bytes as f64 / 1e3 / frames as f64,
+            traffic.down_bytes as f64 / 1e3 / frames as f64,
+        );
+        assert!(initialised >= 10 && shrank >= 3, "{initialised} {shrank}");
+        runs.push((tr.finish(), traffic, rows));
+    }
+    let d = DevoNet::from_state_dict(&sd).unwrap().dims().dim_inet as u64;
+    let ((tr_r, t_r, rows_r), (tr_h, t_h, rows_h)) = (&runs[0], &runs[1]);
+    assert_eq!(rows_r, rows_h);
+    assert_eq!(tr_r.len(), tr_h.len());
+    for (a, b) in tr_r.iter().zip(tr_h) {
+        assert_eq!(a, b, "the same poses, bit for bit");
+    }
+    let hidden = *rows_r as u64 * d * 4;
+    assert_eq!(t_h.down_bytes - t_r.down_bytes, hidden, "{t_r:?} {t_h:?}");
+    // Up: the host run sends the same rows up; the banks' remaps upload their row maps instead
+    // (4 bytes a row, plus a 64-byte parameter block), far less.
+    let maps = t_r.up_bytes + hidden - t_h.up_bytes;
+    assert!(
+        maps < hidden / 8,
+        "remap uploads {maps} bytes vs {hidden} of hidden states"
     );
 }

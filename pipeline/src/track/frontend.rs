@@ -1,16 +1,20 @@
 //! What the tracker asks of the network, per frame: [`FrontEnd`], and its implementation on the
 //! CPU network ([`DevoFrontEnd`] over [`DevoNet`]).
 //!
-//! The tracker owns the patch graph, the recurrent hidden states, poses, depths and BA; a front end
-//! owns the per-frame features, kept in **feature slots** `0..slots` that the tracker assigns
-//! (a free list, not the reference's `n mod 32` ring: a slot keeps its features until the tracker
-//! encodes another frame into it). Coordinates are ¼-resolution pixels (the feature grid),
-//! integer `k` = centre of feature pixel `k`.
+//! The tracker owns the patch graph, poses, depths and BA; a front end owns the per-frame
+//! features, kept in **feature slots** `0..slots` that the tracker assigns (a free list, not the
+//! reference's `n mod 32` ring: a slot keeps its features until the tracker encodes another frame
+//! into it), and the update operator's **recurrent states**, one row of `hidden_dim` values per
+//! edge in each [`StateSet`]. The tracker says how the rows follow its edge list
+//! ([`FrontEnd::remap_states`]: a new-from-old row map after it adds, drops or reorders edges),
+//! so a GPU front end can keep them on the device. Coordinates are ¼-resolution pixels (the
+//! feature grid), integer `k` = centre of feature pixel `k`.
 //!
 //! Call order per frame: [`FrontEnd::encode_left`] (always), [`FrontEnd::encode_right`] (only if
-//! the frame is kept), then any number of [`FrontEnd::update`], [`FrontEnd::stereo_scores`] and
-//! [`FrontEnd::stereo_refine`] calls. Implementations: [`DevoFrontEnd`] here, the GPU backend, and
-//! the ground-truth oracle of the root package's tests.
+//! the frame is kept), then any number of [`FrontEnd::update`], [`FrontEnd::stereo_scores`],
+//! [`FrontEnd::stereo_refine`] and [`FrontEnd::remap_states`] calls. Implementations:
+//! [`DevoFrontEnd`] here, the GPU backend, and the ground-truth oracle of the root package's
+//! tests.
 
 use crate::net::{
     CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, NetError,
@@ -65,6 +69,33 @@ pub struct PatchRef {
     pub centre: [f32; 2],
 }
 
+/// The recurrent-state arrays a front end keeps for the tracker (`[rows][hidden_dim]` each).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum StateSet {
+    /// Temporal edges: row `e` belongs to the tracker's edge `e` (what [`FrontEnd::update`]
+    /// passes as `edges[e]`).
+    Temporal,
+    /// Left→right stereo edges, one row per live patch in the tracker's patch order
+    /// ([`FrontEnd::stereo_refine`]).
+    Stereo,
+    /// The motion probe's edges during initialisation (tracker.md §7.2), reset before each
+    /// probe.
+    Probe,
+}
+
+impl StateSet {
+    /// Every set, in a fixed order (index = position).
+    pub const ALL: [StateSet; 3] = [StateSet::Temporal, StateSet::Stereo, StateSet::Probe];
+
+    /// Position in [`StateSet::ALL`].
+    pub fn index(self) -> usize {
+        self as usize
+    }
+}
+
+/// In a [`FrontEnd::remap_states`] map: this row starts from a zero state (a new edge).
+pub const FRESH_STATE: u32 = u32::MAX;
+
 /// Why a front-end call failed. The tracker turns these into [`super::TrackError`].
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
 pub enum FrontEndError {
@@ -106,15 +137,24 @@ pub trait FrontEnd {
     /// Encodes the right voxel grid of the frame in `slot` (matching features only).
     fn encode_right(&mut self, slot: u32, voxels: &[f32]) -> Result<(), FrontEndError>;
 
-    /// One update-operator pass on temporal edges: `coords` `[E][2][3][3]` are the reprojected
-    /// patch pixels in the target frame (x plane, then y plane), `hidden` `[E][hidden_dim]` is
-    /// updated in place; writes `delta` and `weight` (`[E][2]`: correction of the patch centre in
+    /// Rebuilds state set `set` from a new-from-old row map: afterwards it has `map.len()` rows
+    /// and row `w` holds what row `map[w]` held before, or zeros where `map[w]` is
+    /// [`FRESH_STATE`]. Rows may be dropped, duplicated or reordered; a source row past the
+    /// set's current rows is an error (the set is left as it was). Appending `n` new edges is
+    /// `[0, 1, …, rows − 1, FRESH × n]`, dropping edges lists the kept rows in order, and an
+    /// empty map empties the set. Sets start empty.
+    fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError>;
+
+    /// One update-operator pass on edges `edges` whose recurrent states are rows
+    /// `0..edges.len()` of `set` (updated in place; the set must have at least that many rows):
+    /// `coords` `[E][2][3][3]` are the reprojected patch pixels in the target frame (x plane,
+    /// then y plane); writes `delta` and `weight` (`[E][2]`: correction of the patch centre in
     /// ¼-res px, confidences in (0, 1)).
     fn update(
         &mut self,
+        set: StateSet,
         edges: &[EdgeRef],
         coords: &[f32],
-        hidden: &mut [f32],
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError>;
@@ -131,16 +171,133 @@ pub trait FrontEnd {
     ) -> Result<(), FrontEndError>;
 
     /// Stereo refinement (§8.2): update-operator passes on left→right edges at the fixed
-    /// coordinates `coords` (`[P][2][3][3]`, in the right image of the patch's frame), hidden
-    /// state `hidden` (`[P][hidden_dim]`) updated in place; writes the confidences to `weight`
-    /// (`[P][2]`). The delta is discarded (`use_update_for_BM = False`).
+    /// coordinates `coords` (`[P][2][3][3]`, in the right image of the patch's frame); patch
+    /// `q`'s recurrent state is row `first_row + q` of [`StateSet::Stereo`] (updated in place);
+    /// writes the confidences to `weight` (`[P][2]`). The delta is discarded
+    /// (`use_update_for_BM = False`).
     fn stereo_refine(
         &mut self,
         patches: &[PatchRef],
+        first_row: usize,
         coords: &[f32],
-        hidden: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError>;
+}
+
+/// Recurrent states kept on the host, one `[rows][dim]` array per [`StateSet`], with
+/// [`FrontEnd::remap_states`] semantics (for CPU front ends and tests). Remapping reuses its
+/// buffers: no allocation once they have reached their largest size.
+#[derive(Debug, Clone, Default)]
+pub struct HostStates {
+    dim: usize,
+    sets: [Vec<f32>; 3],
+    scratch: Vec<f32>,
+}
+
+impl HostStates {
+    /// Empty sets of `dim` values per row.
+    pub fn new(dim: usize) -> HostStates {
+        HostStates {
+            dim,
+            ..HostStates::default()
+        }
+    }
+
+    /// Values per row.
+    pub fn dim(&self) -> usize {
+        self.dim
+    }
+
+    /// Rows of `set`.
+    pub fn rows(&self, set: StateSet) -> usize {
+        self.sets[set.index()]
+            .len()
+            .checked_div(self.dim)
+            .unwrap_or(0)
+    }
+
+    /// The rows of `set`, `[rows][dim]`.
+    pub fn get(&self, set: StateSet) -> &[f32] {
+        &self.sets[set.index()]
+    }
+
+    /// Rows `first..first + n` of `set`, mutable; an error naming the set when it has fewer.
+    pub fn rows_mut(
+        &mut self,
+        set: StateSet,
+        first: usize,
+        n: usize,
+    ) -> Result<&mut [f32], FrontEndError> {
+        let rows = self.rows(set);
+        if first + n > rows && self.dim > 0 {
+            return Err(FrontEndError::Other(format!(
+                "{set:?} states: rows {first}..{} asked for, the set has {rows}",
+                first + n
+            )));
+        }
+        let d = self.dim;
+        Ok(&mut self.sets[set.index()][first * d..(first + n) * d])
+    }
+
+    /// [`FrontEnd::remap_states`] on the host.
+    pub fn remap(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
+        check_state_map(set, map, self.rows(set), self.dim)?;
+        let d = self.dim;
+        let v = &mut self.sets[set.index()];
+        if map
+            .iter()
+            .enumerate()
+            .all(|(w, &r)| r == FRESH_STATE || r as usize >= w)
+        {
+            // In place, front to back: row `w` reads a row at or after `w`, not yet overwritten.
+            if v.len() < map.len() * d {
+                v.resize(map.len() * d, 0.0);
+            }
+            for (w, &r) in map.iter().enumerate() {
+                if r == FRESH_STATE {
+                    v[w * d..(w + 1) * d].fill(0.0);
+                } else if r as usize != w {
+                    v.copy_within(r as usize * d..(r as usize + 1) * d, w * d);
+                }
+            }
+            v.truncate(map.len() * d);
+        } else {
+            self.scratch.clear();
+            for &r in map {
+                if r == FRESH_STATE {
+                    self.scratch.resize(self.scratch.len() + d, 0.0);
+                } else {
+                    self.scratch
+                        .extend_from_slice(&v[r as usize * d..(r as usize + 1) * d]);
+                }
+            }
+            std::mem::swap(v, &mut self.scratch);
+        }
+        Ok(())
+    }
+}
+
+/// Checks a [`FrontEnd::remap_states`] map against a set of `rows` rows (for implementations):
+/// every entry is [`FRESH_STATE`] or a current row. With `dim = 0` (no states) any map passes.
+pub fn check_state_map(
+    set: StateSet,
+    map: &[u32],
+    rows: usize,
+    dim: usize,
+) -> Result<(), FrontEndError> {
+    if dim == 0 {
+        return Ok(());
+    }
+    match map
+        .iter()
+        .enumerate()
+        .find(|&(_, &r)| r != FRESH_STATE && r as usize >= rows)
+    {
+        Some((w, &r)) => Err(FrontEndError::Other(format!(
+            "{set:?} state map: new row {w} names old row {r}, the set has {rows} rows"
+        ))),
+        None => Ok(()),
+    }
 }
 
 /// Per-slot features of the CPU network.
@@ -178,6 +335,7 @@ pub struct DevoFrontEnd {
     bm_coords: Vec<f32>,
     bm_out: Vec<f32>,
     delta_scratch: Vec<f32>,
+    states: HostStates,
 }
 
 impl DevoFrontEnd {
@@ -212,12 +370,18 @@ impl DevoFrontEnd {
             bm_coords: Vec::new(),
             bm_out: Vec::new(),
             delta_scratch: Vec::new(),
+            states: HostStates::new(dim),
         }
     }
 
     /// The network.
     pub fn net(&self) -> &DevoNet {
         &self.net
+    }
+
+    /// The recurrent states this front end keeps for the tracker (tests and diagnostics).
+    pub fn states(&self) -> &HostStates {
+        &self.states
     }
 
     fn grow_edges(&mut self, e: usize) {
@@ -230,11 +394,30 @@ impl DevoFrontEnd {
     }
 
     /// Runs the correlation + update operator on the edges in `self.cedges` / `ii` / `jj` / `kk`
-    /// against the left (`right = false`) or right pyramids.
+    /// against the left (`right = false`) or right pyramids, with their states in rows
+    /// `first_row..` of `set`.
     fn run_update(
         &mut self,
+        set: StateSet,
+        first_row: usize,
         coords: &[f32],
+        delta: &mut [f32],
+        weight: &mut [f32],
+        right: bool,
+    ) -> Result<(), FrontEndError> {
+        let e = self.cedges.len();
+        let mut states = std::mem::take(&mut self.states);
+        let r = states
+            .rows_mut(set, first_row, e)
+            .and_then(|hidden| self.run_update_on(hidden, coords, delta, weight, right));
+        self.states = states;
+        r
+    }
+
+    fn run_update_on(
+        &mut self,
         hidden: &mut [f32],
+        coords: &[f32],
         delta: &mut [f32],
         weight: &mut [f32],
         right: bool,
@@ -308,6 +491,7 @@ impl FrontEnd for DevoFrontEnd {
             .collect();
         self.gmap = vec![0.0; slots * patches_per_frame * 9 * c];
         self.imap = vec![0.0; slots * patches_per_frame * d];
+        self.states = HostStates::new(d);
         Ok(self.grid)
     }
 
@@ -364,11 +548,15 @@ impl FrontEnd for DevoFrontEnd {
         Ok(())
     }
 
+    fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
+        self.states.remap(set, map)
+    }
+
     fn update(
         &mut self,
+        set: StateSet,
         edges: &[EdgeRef],
         coords: &[f32],
-        hidden: &mut [f32],
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
@@ -388,7 +576,7 @@ impl FrontEnd for DevoFrontEnd {
             self.jj.push(e.jj);
             self.kk.push(kk);
         }
-        self.run_update(coords, hidden, delta, weight, false)
+        self.run_update(set, 0, coords, delta, weight, false)
     }
 
     fn stereo_scores(
@@ -437,8 +625,8 @@ impl FrontEnd for DevoFrontEnd {
     fn stereo_refine(
         &mut self,
         patches: &[PatchRef],
+        first_row: usize,
         coords: &[f32],
-        hidden: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
         let m = self.m;
@@ -463,9 +651,12 @@ impl FrontEnd for DevoFrontEnd {
         }
         let mut delta = std::mem::take(&mut self.delta_scratch);
         // Two passes at the same coordinates; the second pass's weight is the one used (§8.2).
+        let s = StateSet::Stereo;
         let r = self
-            .run_update(coords, hidden, &mut delta[..2 * p], weight, true)
-            .and_then(|()| self.run_update(coords, hidden, &mut delta[..2 * p], weight, true));
+            .run_update(s, first_row, coords, &mut delta[..2 * p], weight, true)
+            .and_then(|()| {
+                self.run_update(s, first_row, coords, &mut delta[..2 * p], weight, true)
+            });
         self.delta_scratch = delta;
         r
     }

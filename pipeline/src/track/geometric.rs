@@ -6,7 +6,7 @@
 //! measures the tracker's own overhead (the `track` benchmark). The simulator-driven oracle of the
 //! root package's tests works the same way on rendered scenes.
 
-use super::frontend::{EdgeRef, FeatureGrid, FrontEnd, FrontEndError, PatchRef};
+use super::frontend::{EdgeRef, FeatureGrid, FrontEnd, FrontEndError, PatchRef, StateSet};
 use super::project::Intrinsics;
 use super::se3::Se3;
 use crate::net::{SplitMix64, Uniforms};
@@ -190,11 +190,15 @@ impl FrontEnd for GeometricFrontEnd {
         Ok(())
     }
 
+    fn remap_states(&mut self, _set: StateSet, _map: &[u32]) -> Result<(), FrontEndError> {
+        Ok(()) // No recurrent state (hidden_dim 0).
+    }
+
     fn update(
         &mut self,
+        _set: StateSet,
         edges: &[EdgeRef],
         coords: &[f32],
-        _hidden: &mut [f32],
         delta: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
@@ -249,8 +253,8 @@ impl FrontEnd for GeometricFrontEnd {
     fn stereo_refine(
         &mut self,
         patches: &[PatchRef],
+        _first_row: usize,
         _coords: &[f32],
-        _hidden: &mut [f32],
         weight: &mut [f32],
     ) -> Result<(), FrontEndError> {
         for (q, pr) in patches.iter().enumerate() {

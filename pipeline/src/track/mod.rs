@@ -34,7 +34,10 @@ pub use config::{
     ConfigError, JacobianGateKey, MotionModel, PRESET_NAMES, StereoWeightingKey, TrackerConfig,
     UnknownPreset,
 };
-pub use frontend::{DevoFrontEnd, EdgeRef, FeatureGrid, FrontEnd, FrontEndError, PatchRef};
+pub use frontend::{
+    DevoFrontEnd, EdgeRef, FRESH_STATE, FeatureGrid, FrontEnd, FrontEndError, HostStates, PatchRef,
+    StateSet, check_state_map,
+};
 pub use geometric::{GeometricFrontEnd, GeometricScene, Plane};
 pub use history::{History, StampedPose};
 pub use project::{Intrinsics, Reprojection, ReprojectionJacobians};

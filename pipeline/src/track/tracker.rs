@@ -10,8 +10,11 @@
 //! ```
 //!
 //! State (bounded for any run length): the live keyframes (at most
-//! `REMOVAL_WINDOW + PATCH_LIFETIME + 2`, with poses, patches, stereo results), the temporal edges
-//! with their recurrent states, and the compact [`History`] of every processed frame. Keyframes
+//! `REMOVAL_WINDOW + PATCH_LIFETIME + 2`, with poses, patches, stereo results), the temporal edges,
+//! and the compact [`History`] of every processed frame. The edges' recurrent states live in the
+//! front end ([`StateSet`]): row `e` of [`StateSet::Temporal`] is edge `e`, row `k` of
+//! [`StateSet::Stereo`] is live patch `k`, and every change to the edge or patch lists is sent as
+//! a row map ([`FrontEnd::remap_states`]), so a GPU front end keeps them on the device. Keyframes
 //! that no edge can reach any more are *retired*: their pose is final and only kept as 64 bytes in
 //! the history. Buffers are sized in [`Tracker::new`]; a steady-state step does not allocate in
 //! the tracker (the front end has its own rules).
@@ -45,7 +48,9 @@ use super::ba::{
     BaError, BaOutcome, BaProblem, BaReport, BundleAdjuster, PatchState, StereoEdge, TemporalEdge,
 };
 use super::config::{ConfigError, MotionModel, TrackerConfig};
-use super::frontend::{EdgeRef, FeatureGrid, FrontEnd, FrontEndError, PatchRef};
+use super::frontend::{
+    EdgeRef, FRESH_STATE, FeatureGrid, FrontEnd, FrontEndError, PatchRef, StateSet,
+};
 use super::history::{History, StampedPose};
 use super::project::{Intrinsics, reproject_clamped};
 use super::se3::Se3;
@@ -200,7 +205,6 @@ pub struct Tracker<F: FrontEnd> {
     grid: FeatureGrid,
     fe: F,
     m: usize,
-    hd: usize,
 
     kfs: Vec<KeyFrame>,
     /// `cam_from_world` per live keyframe.
@@ -209,10 +213,11 @@ pub struct Tracker<F: FrontEnd> {
     patches: Vec<PatchState>,
     stereo_target: Vec<[f64; 2]>,
     stereo_weight: Vec<[f64; 2]>,
-    stereo_hidden: Vec<f32>,
     edges: Vec<GEdge>,
-    hidden: Vec<f32>,
     free_slots: Vec<u32>,
+    /// The first failure to remap the front end's states in this step (the step reports it and
+    /// starts over, as after a lost track: the states may no longer match the edges).
+    state_error: Option<TrackError>,
     max_live: usize,
 
     initialised: bool,
@@ -233,14 +238,18 @@ pub struct Tracker<F: FrontEnd> {
     coords: Vec<f32>,
     delta: Vec<f32>,
     weight: Vec<f32>,
-    probe_hidden: Vec<f32>,
+    /// Edges or patches whose network outputs were not finite in this update.
+    bad_rows: Vec<u32>,
+    /// Row map for [`FrontEnd::remap_states`].
+    state_map: Vec<u32>,
+    /// `M` × [`FRESH_STATE`]: the motion probe's fresh states.
+    probe_map: Vec<u32>,
     norms: Vec<f32>,
     offsets: Vec<f32>,
     patch_refs: Vec<PatchRef>,
     scores: Vec<f32>,
     lr_coords: Vec<f32>,
     lr_weight: Vec<f32>,
-    lr_hidden: Vec<f32>,
     disp: Vec<f64>,
     ba_temporal: Vec<TemporalEdge>,
     ba_stereo: Vec<StereoEdge>,
@@ -292,7 +301,6 @@ impl<F: FrontEnd> Tracker<F> {
             + 1;
         let slots = max_live + 1;
         let grid = front_end.prepare(g.width, g.height, m, slots)?;
-        let hd = grid.hidden_dim;
         let r = config.patch_lifetime;
         let max_edges = m * (max_live + 1) * 2 * r;
         let intr = Intrinsics {
@@ -316,17 +324,15 @@ impl<F: FrontEnd> Tracker<F> {
             grid,
             fe: front_end,
             m,
-            hd,
             kfs: Vec::with_capacity(max_live + 1),
             poses: Vec::with_capacity(max_live + 1),
             patches: Vec::with_capacity((max_live + 1) * m),
             stereo_target: Vec::with_capacity((max_live + 1) * m),
             stereo_weight: Vec::with_capacity((max_live + 1) * m),
-            stereo_hidden: Vec::with_capacity((max_live + 1) * m * hd),
             edges: Vec::with_capacity(max_edges),
-            hidden: Vec::with_capacity(max_edges * hd),
             free_slots: (0..slots as u32).rev().collect(),
             max_live,
+            state_error: None,
             initialised: false,
             segment_start: Se3::IDENTITY,
             low_valid_frames: 0,
@@ -342,14 +348,15 @@ impl<F: FrontEnd> Tracker<F> {
             coords: Vec::with_capacity(max_edges * 18),
             delta: Vec::with_capacity(max_edges * 2),
             weight: Vec::with_capacity(max_edges * 2),
-            probe_hidden: vec![0.0; m * hd],
+            state_map: Vec::with_capacity(max_edges.max((max_live + 1) * m)),
+            probe_map: vec![FRESH_STATE; m],
+            bad_rows: Vec::with_capacity(max_edges.max((max_live + 1) * m)),
             norms: Vec::with_capacity(m),
             offsets: Vec::with_capacity(sr),
             patch_refs: Vec::with_capacity(config.init_frames.max(1) * m),
             scores: Vec::with_capacity(config.init_frames.max(1) * m * sr),
             lr_coords: Vec::with_capacity(config.init_frames.max(1) * m * 18),
             lr_weight: Vec::with_capacity(config.init_frames.max(1) * m * 2),
-            lr_hidden: Vec::with_capacity(config.init_frames.max(1) * m * hd),
             disp: Vec::with_capacity(config.init_frames.max(1) * m),
             ba_temporal: Vec::with_capacity(max_edges),
             ba_stereo: Vec::with_capacity((max_live + 1) * m),
@@ -628,7 +635,11 @@ impl<F: FrontEnd> Tracker<F> {
         self.remove_old_edges();
         self.fix_old_poses();
         self.retire();
+        // A failed state remap leaves the front end's states out of step with the edges: report
+        // it and start over, as after a lost track.
+        let state_failed = self.state_error.take();
         let lost = match &result {
+            _ if state_failed.is_some() => true,
             Ok(()) => self.check_lost(&report),
             Err(TrackError::Ba(_)) => true,
             Err(_) => false,
@@ -641,7 +652,11 @@ impl<F: FrontEnd> Tracker<F> {
             .map(|p| p.inverse());
         if lost {
             self.reset_after_loss();
+            self.state_error = None;
             report.lost = true;
+        }
+        if let (Ok(()), Some(e)) = (&result, state_failed) {
+            result = Err(e);
         }
         result?;
         report.initialised = self.initialised;
@@ -690,13 +705,38 @@ impl<F: FrontEnd> Tracker<F> {
             self.stereo_target.push([c[0] as f64, c[1] as f64]);
             self.stereo_weight.push([0.0, 0.0]);
         }
-        let hd = self.hd;
-        let len = self.stereo_hidden.len();
-        self.stereo_hidden.resize(len + self.m * hd, 0.0);
+        // The new patches' stereo states start at zero.
+        let rows = self.patches.len() - self.m;
+        self.state_map.clear();
+        self.state_map.extend(0..rows as u32);
+        self.state_map
+            .extend(std::iter::repeat_n(FRESH_STATE, self.m));
+        self.remap_states(StateSet::Stereo);
+    }
+
+    /// Sends `self.state_map` as the new-from-old row map of `set` to the front end; a failure
+    /// is kept in `state_error` for [`Tracker::step`].
+    fn remap_states(&mut self, set: StateSet) {
+        if let Err(e) = self.fe.remap_states(set, &self.state_map)
+            && self.state_error.is_none()
+        {
+            self.state_error = Some(e.into());
+        }
+    }
+
+    /// Zeroes the states of `rows` (sorted) of a set of `len` rows (non-finite network outputs).
+    fn reset_state_rows(&mut self, set: StateSet, len: usize, rows: &[u32]) {
+        self.state_map.clear();
+        self.state_map.extend(0..len as u32);
+        for &r in rows {
+            self.state_map[r as usize] = FRESH_STATE;
+        }
+        self.remap_states(set);
     }
 
     /// §6.4: forward edges into the new frame, backward edges from it, zero hidden state.
     fn append_edges(&mut self) {
+        let old = self.edges.len();
         let n = self.kfs.len();
         let (m, r) = (self.m, self.cfg.patch_lifetime);
         let lo = n.saturating_sub(r);
@@ -719,7 +759,11 @@ impl<F: FrontEnd> Tracker<F> {
                 });
             }
         }
-        self.hidden.resize(self.edges.len() * self.hd, 0.0);
+        self.state_map.clear();
+        self.state_map.extend(0..old as u32);
+        self.state_map
+            .extend(std::iter::repeat_n(FRESH_STATE, self.edges.len() - old));
+        self.remap_states(StateSet::Temporal);
     }
 
     /// The 9 reprojected pixels of patch `k` (slot `i`) into slot `j`, `[x0..x8, y0..y8]`
@@ -773,13 +817,13 @@ impl<F: FrontEnd> Tracker<F> {
             self.reproject_patch(&rel, (n - 1) * m + p, &mut c);
             self.coords[p * 18..(p + 1) * 18].copy_from_slice(&c);
         }
-        self.probe_hidden.fill(0.0);
+        self.fe.remap_states(StateSet::Probe, &self.probe_map)?;
         self.delta.resize(2 * m, 0.0);
         self.weight.resize(2 * m, 0.0);
         self.fe.update(
+            StateSet::Probe,
             &self.edge_refs,
             &self.coords[..m * 18],
-            &mut self.probe_hidden,
             &mut self.delta[..2 * m],
             &mut self.weight[..2 * m],
         )?;
@@ -837,12 +881,14 @@ impl<F: FrontEnd> Tracker<F> {
         self.delta.resize(e * 2, 0.0);
         self.weight.resize(e * 2, 0.0);
         self.fe.update(
+            StateSet::Temporal,
             &self.edge_refs,
             &self.coords,
-            &mut self.hidden,
             &mut self.delta,
             &mut self.weight,
         )?;
+        let mut bad = std::mem::take(&mut self.bad_rows);
+        bad.clear();
         for idx in 0..e {
             let ok = self.delta[2 * idx..2 * idx + 2]
                 .iter()
@@ -852,9 +898,13 @@ impl<F: FrontEnd> Tracker<F> {
                 report.nonfinite_outputs += 1;
                 self.delta[2 * idx..2 * idx + 2].fill(0.0);
                 self.weight[2 * idx..2 * idx + 2].fill(0.0);
-                self.hidden[idx * self.hd..(idx + 1) * self.hd].fill(0.0);
+                bad.push(idx as u32);
             }
         }
+        if !bad.is_empty() {
+            self.reset_state_rows(StateSet::Temporal, e, &bad);
+        }
+        self.bad_rows = bad;
         // 4, 6, 7. Stereo association + depth from disparity.
         self.stereo(first_stereo_slot, report)?;
         // 5. Temporal targets: reprojected centre + delta.
@@ -905,7 +955,7 @@ impl<F: FrontEnd> Tracker<F> {
 
     fn stereo(&mut self, first_slot: usize, report: &mut StepReport) -> Result<(), TrackError> {
         let n = self.kfs.len();
-        let (m, hd) = (self.m, self.hd);
+        let m = self.m;
         let (k0, k1) = (first_slot * m, n * m);
         let np = k1 - k0;
         if np == 0 {
@@ -952,18 +1002,12 @@ impl<F: FrontEnd> Tracker<F> {
                 }
             }
         }
-        // §8.2 refinement: confidences from two operator passes.
-        self.lr_hidden.clear();
-        self.lr_hidden
-            .extend_from_slice(&self.stereo_hidden[k0 * hd..k1 * hd]);
+        // §8.2 refinement: confidences from two operator passes (states: stereo rows k0..k1).
         self.lr_weight.resize(np * 2, 0.0);
-        self.fe.stereo_refine(
-            &self.patch_refs,
-            &self.lr_coords,
-            &mut self.lr_hidden,
-            &mut self.lr_weight,
-        )?;
-        self.stereo_hidden[k0 * hd..k1 * hd].copy_from_slice(&self.lr_hidden);
+        self.fe
+            .stereo_refine(&self.patch_refs, k0, &self.lr_coords, &mut self.lr_weight)?;
+        let mut bad = std::mem::take(&mut self.bad_rows);
+        bad.clear();
         // §8.3 depth from disparity; the stereo target excludes Δcx (quirk 9 fixed).
         for q in 0..np {
             let k = k0 + q;
@@ -982,9 +1026,13 @@ impl<F: FrontEnd> Tracker<F> {
             } else {
                 report.nonfinite_outputs += 1;
                 self.stereo_weight[k] = [0.0, 0.0];
-                self.stereo_hidden[k * hd..(k + 1) * hd].fill(0.0);
+                bad.push(k as u32);
             }
         }
+        if !bad.is_empty() {
+            self.reset_state_rows(StateSet::Stereo, self.patches.len(), &bad);
+        }
+        self.bad_rows = bad;
         Ok(())
     }
 
@@ -1035,7 +1083,7 @@ impl<F: FrontEnd> Tracker<F> {
 
     /// Deletes live keyframe slot `k` (k ≥ 1): its pose becomes relative to slot `k − 1`.
     fn remove_keyframe(&mut self, k: usize) {
-        let (m, hd) = (self.m, self.hd);
+        let m = self.m;
         let rel = self.poses[k] * self.poses[k - 1].inverse();
         self.history
             .remove_keyframe(self.kfs[k].frame, self.kfs[k - 1].frame, rel);
@@ -1056,25 +1104,35 @@ impl<F: FrontEnd> Tracker<F> {
         self.patches.drain(k * m..(k + 1) * m);
         self.stereo_target.drain(k * m..(k + 1) * m);
         self.stereo_weight.drain(k * m..(k + 1) * m);
-        self.stereo_hidden.drain(k * m * hd..(k + 1) * m * hd);
+        self.drop_stereo_rows(k * m..(k + 1) * m);
     }
 
-    /// Keeps the edges for which `keep` holds, with their hidden states (in place).
+    /// Drops the stereo states of live patches `rows` (their keyframe left the window); called
+    /// after `self.patches` lost them.
+    fn drop_stereo_rows(&mut self, rows: std::ops::Range<usize>) {
+        let len = self.patches.len() + rows.len();
+        self.state_map.clear();
+        self.state_map.extend(0..rows.start as u32);
+        self.state_map.extend(rows.end as u32..len as u32);
+        self.remap_states(StateSet::Stereo);
+    }
+
+    /// Keeps the edges for which `keep` holds (in place), and their states in the front end.
     fn retain_edges(&mut self, keep: impl Fn(&GEdge) -> bool) {
-        let hd = self.hd;
         let mut w = 0;
+        self.state_map.clear();
         for r in 0..self.edges.len() {
             let g = self.edges[r];
             if keep(&g) {
-                if w != r {
-                    self.edges[w] = g;
-                    self.hidden.copy_within(r * hd..(r + 1) * hd, w * hd);
-                }
+                self.edges[w] = g;
+                self.state_map.push(r as u32);
                 w += 1;
             }
         }
-        self.edges.truncate(w);
-        self.hidden.truncate(w * hd);
+        if w != self.edges.len() {
+            self.edges.truncate(w);
+            self.remap_states(StateSet::Temporal);
+        }
     }
 
     /// §10 last paragraph: drop edges whose patch frame is older than `n − RW`.
@@ -1111,7 +1169,7 @@ impl<F: FrontEnd> Tracker<F> {
 
     /// Retires the oldest live keyframes once the window is full and no edge reaches them.
     fn retire(&mut self) {
-        let (m, hd) = (self.m, self.hd);
+        let m = self.m;
         while self.kfs.len() > self.max_live - 1 {
             // Edges to slot 0 would be lost; with max_live ≥ RW + r + 1 there are none.
             self.retain_edges(|g| g.i != 0 && g.j != 0);
@@ -1124,7 +1182,7 @@ impl<F: FrontEnd> Tracker<F> {
             self.patches.drain(..m);
             self.stereo_target.drain(..m);
             self.stereo_weight.drain(..m);
-            self.stereo_hidden.drain(..m * hd);
+            self.drop_stereo_rows(0..m);
             for g in self.edges.iter_mut() {
                 g.i -= 1;
                 g.j -= 1;
@@ -1206,9 +1264,10 @@ impl<F: FrontEnd> Tracker<F> {
         self.patches.clear();
         self.stereo_target.clear();
         self.stereo_weight.clear();
-        self.stereo_hidden.clear();
         self.edges.clear();
-        self.hidden.clear();
+        self.state_map.clear();
+        self.remap_states(StateSet::Stereo);
+        self.remap_states(StateSet::Temporal);
         self.initialised = false;
         self.low_valid_frames = 0;
         self.segment_start = last;

@@ -281,15 +281,18 @@ impl FrontEnd for Poisoned {
     fn encode_right(&mut self, slot: u32, v: &[f32]) -> Result<(), FrontEndError> {
         self.inner.encode_right(slot, v)
     }
+    fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
+        self.inner.remap_states(set, map)
+    }
     fn update(
         &mut self,
+        set: StateSet,
         e: &[EdgeRef],
         c: &[f32],
-        h: &mut [f32],
         d: &mut [f32],
         w: &mut [f32],
     ) -> Result<(), FrontEndError> {
-        self.inner.update(e, c, h, d, w)?;
+        self.inner.update(set, e, c, d, w)?;
         self.calls += 1;
         if self.calls > self.good {
             d.fill(f32::NAN);
@@ -308,11 +311,11 @@ impl FrontEnd for Poisoned {
     fn stereo_refine(
         &mut self,
         p: &[PatchRef],
+        first_row: usize,
         c: &[f32],
-        h: &mut [f32],
         w: &mut [f32],
     ) -> Result<(), FrontEndError> {
-        self.inner.stereo_refine(p, c, h, w)
+        self.inner.stereo_refine(p, first_row, c, w)
     }
 }
 
@@ -447,5 +450,185 @@ fn fast_patch_reprojection_matches_the_per_pixel_one() {
                 assert!((fast[9 + a * 3 + b] as f64 - q[1]).abs() < 1e-3);
             }
         }
+    }
+}
+
+/// A front end that keeps real per-edge states ([`HostStates`], 4 values a row) and writes into
+/// each fresh row the identity of the edge that first uses it (`[1, ii, patch, jj]`, stereo
+/// `[1, frame, patch, 0]`); later calls check that every row still names its edge, i.e. that
+/// the tracker's row maps follow its edge and patch lists through appends, removal of old edges,
+/// keyframe removal and retirement.
+struct Tagging {
+    inner: GeometricFrontEnd,
+    states: crate::track::HostStates,
+    /// Rows checked against an earlier tag (survivors), per set.
+    checked: [usize; 3],
+    /// Rows whose tag named another edge, and calls whose row counts did not fit.
+    mismatches: usize,
+    /// Remaps that dropped or moved rows, per set.
+    compactions: [usize; 3],
+}
+
+impl Tagging {
+    fn visit(&mut self, set: StateSet, row: usize, tag: [f32; 4]) {
+        let r = &mut self.states.rows_mut(set, row, 1).unwrap()[..];
+        if r == [0.0; 4] {
+            r.copy_from_slice(&tag);
+        } else {
+            self.checked[set.index()] += 1;
+            if r != tag {
+                self.mismatches += 1;
+            }
+        }
+    }
+}
+
+impl FrontEnd for Tagging {
+    fn prepare(
+        &mut self,
+        w: usize,
+        h: usize,
+        m: usize,
+        s: usize,
+    ) -> Result<FeatureGrid, FrontEndError> {
+        self.inner.prepare(w, h, m, s)
+    }
+    fn encode_left(
+        &mut self,
+        slot: u32,
+        t: i64,
+        v: &[f32],
+        c: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        self.inner.encode_left(slot, t, v, c)
+    }
+    fn encode_right(&mut self, slot: u32, v: &[f32]) -> Result<(), FrontEndError> {
+        self.inner.encode_right(slot, v)
+    }
+    fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
+        let rows = self.states.rows(set);
+        let keeps_all = map.len() >= rows
+            && map[..rows]
+                .iter()
+                .enumerate()
+                .all(|(w, &r)| r as usize == w);
+        if !keeps_all {
+            self.compactions[set.index()] += 1;
+        }
+        self.states.remap(set, map)
+    }
+    fn update(
+        &mut self,
+        set: StateSet,
+        e: &[EdgeRef],
+        c: &[f32],
+        d: &mut [f32],
+        w: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        if self.states.rows(set) != e.len() {
+            self.mismatches += 1;
+        }
+        for (row, edge) in e.iter().enumerate() {
+            if set == StateSet::Probe && self.states.get(set)[4 * row..4 * row + 4] != [0.0; 4] {
+                self.mismatches += 1; // The probe must start from fresh states.
+            }
+            let tag = [1.0, edge.ii as f32, edge.patch as f32, edge.jj as f32];
+            self.visit(set, row, tag);
+        }
+        self.inner.update(set, e, c, d, w)
+    }
+    fn stereo_scores(
+        &mut self,
+        p: &[PatchRef],
+        o: &[f32],
+        s: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        self.inner.stereo_scores(p, o, s)
+    }
+    fn stereo_refine(
+        &mut self,
+        p: &[PatchRef],
+        first_row: usize,
+        c: &[f32],
+        w: &mut [f32],
+    ) -> Result<(), FrontEndError> {
+        // The stereo pass covers the newest patches, up to the last live one.
+        if first_row + p.len() != self.states.rows(StateSet::Stereo) {
+            self.mismatches += 1;
+        }
+        for (q, pr) in p.iter().enumerate() {
+            let tag = [1.0, pr.frame_id as f32, pr.patch as f32, 0.0];
+            self.visit(StateSet::Stereo, first_row + q, tag);
+        }
+        self.inner.stereo_refine(p, first_row, c, w)
+    }
+}
+
+#[test]
+fn front_end_states_follow_the_edges_through_removals() {
+    // A high keyframe threshold removes a keyframe most steps; 120 frames retire old ones.
+    for keyframe_thresh in [30.0, 6.0] {
+        let cfg = TrackerConfig {
+            keyframe_thresh,
+            ..config()
+        };
+        let fe = Tagging {
+            inner: GeometricFrontEnd::new(scene(0.8, 14.0, 0.0)),
+            states: crate::track::HostStates::new(4),
+            checked: [0; 3],
+            mismatches: 0,
+            compactions: [0; 3],
+        };
+        let mut tr = Tracker::new(cfg, geometry(0.2), fe).unwrap();
+        let v = voxels();
+        let mut after_step = [0usize; 2];
+        for f in 0..120 {
+            let r = tr.step(100_000 * f as i64, &v, &v).unwrap();
+            assert!(!r.lost, "frame {f}");
+            let fe = tr.front_end();
+            assert_eq!(fe.mismatches, 0, "frame {f}");
+            assert_eq!(fe.states.rows(StateSet::Temporal), tr.edges.len());
+            assert_eq!(fe.states.rows(StateSet::Stereo), tr.patches.len());
+            // After the step's removals, every tagged row still names its edge or patch.
+            let m = tr.m;
+            let t = fe.states.get(StateSet::Temporal);
+            for (e, g) in tr.edges.iter().enumerate() {
+                let (ii, jj) = (tr.kfs[g.i as usize].frame, tr.kfs[g.j as usize].frame);
+                let tag = [1.0, ii as f32, (g.k as usize % m) as f32, jj as f32];
+                let row = &t[4 * e..4 * e + 4];
+                assert!(
+                    row == [0.0; 4] || row == tag,
+                    "frame {f}, edge {e}: {row:?} vs {tag:?}"
+                );
+                after_step[0] += usize::from(row == tag);
+            }
+            let st = fe.states.get(StateSet::Stereo);
+            for k in 0..tr.patches.len() {
+                let tag = [1.0, tr.kfs[k / m].frame as f32, (k % m) as f32, 0.0];
+                let row = &st[4 * k..4 * k + 4];
+                assert!(
+                    row == [0.0; 4] || row == tag,
+                    "frame {f}, patch {k}: {row:?} vs {tag:?}"
+                );
+                after_step[1] += usize::from(row == tag);
+            }
+        }
+        let fe = tr.front_end();
+        println!(
+            "threshold {keyframe_thresh}: checked in calls {:?}, after steps {after_step:?}, \
+             compactions {:?}",
+            fe.checked, fe.compactions
+        );
+        // Survivors were checked in both sets after rows were dropped from the middle.
+        assert!(fe.checked[0] > 10_000, "{:?}", fe.checked);
+        assert!(
+            after_step[0] > 10_000 && after_step[1] > 10_000,
+            "{after_step:?}"
+        );
+        assert!(
+            fe.compactions[0] > 50 && fe.compactions[1] > 50,
+            "{:?}",
+            fe.compactions
+        );
     }
 }
