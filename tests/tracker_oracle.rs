@@ -40,7 +40,7 @@ struct Oracle {
     grid: FeatureGrid,
     m: usize,
     rng: SplitMix64,
-    noise_px: f64,
+    err: Errors,
     slot_t: Vec<i64>,
     points: Vec<Option<[f64; 3]>>,
     /// (source t, patch, target t, camera) → visible true ¼-res pixel.
@@ -55,7 +55,7 @@ fn idx(id: CameraId) -> usize {
 }
 
 impl Oracle {
-    fn new(sim: Simulator, wiring: Wiring, noise_px: f64) -> Oracle {
+    fn new(sim: Simulator, wiring: Wiring, err: Errors) -> Oracle {
         let rig = sim.stereo_rig();
         let mut rect = [[[0.0; 3]; 3]; 2];
         let mut pin = [Intrinsics {
@@ -92,7 +92,7 @@ impl Oracle {
             },
             m: 0,
             rng: SplitMix64(99),
-            noise_px,
+            err,
             slot_t: Vec::new(),
             points: Vec::new(),
             cache: HashMap::new(),
@@ -239,11 +239,31 @@ impl FrontEnd for Oracle {
             match self.target(edge.source_slot, edge.patch, t1, false) {
                 Some(g) => {
                     let (nx, ny) = (
-                        self.gaussian() * self.noise_px,
-                        self.gaussian() * self.noise_px,
+                        self.gaussian() * self.err.flow_px,
+                        self.gaussian() * self.err.flow_px,
                     );
-                    delta[2 * e] = (g[0] - c[0] + nx) as f32;
-                    delta[2 * e + 1] = (g[1] - c[1] + ny) as f32;
+                    let gain = self.err.flow_gain;
+                    // Bias towards zero flow: the answer is pulled from the truth towards the
+                    // patch's own position in its source frame.
+                    let b = self.err.zero_flow_bias;
+                    let src = if b > 0.0 {
+                        let t0 = self.slot_t[edge.source_slot as usize];
+                        self.target(edge.source_slot, edge.patch, t0, false)
+                            .unwrap_or(g)
+                    } else {
+                        g
+                    };
+                    let g = [g[0] + b * (src[0] - g[0]), g[1] + b * (src[1] - g[1])];
+                    let (ox, oy) = if self.rng.next_uniform() < self.err.outliers {
+                        (
+                            8.0 * self.rng.next_uniform() - 4.0,
+                            8.0 * self.rng.next_uniform() - 4.0,
+                        )
+                    } else {
+                        (0.0, 0.0)
+                    };
+                    delta[2 * e] = (gain * (g[0] - c[0]) + nx + ox) as f32;
+                    delta[2 * e + 1] = (gain * (g[1] - c[1]) + ny + oy) as f32;
                     weight[2 * e..2 * e + 2].fill(0.9);
                 }
                 None => {
@@ -265,6 +285,7 @@ impl FrontEnd for Oracle {
         for (q, pr) in patches.iter().enumerate() {
             let t = self.slot_t[pr.slot as usize];
             let g = self.target(pr.slot, pr.patch, t, true);
+            let g = g.map(|g| [g[0] + self.gaussian() * self.err.stereo_px, g[1]]);
             for (s, &o) in offsets.iter().enumerate() {
                 scores[q * n + s] = match g {
                     Some(g) => -((pr.centre[0] - o) as f64 - g[0]).abs() as f32,
@@ -291,6 +312,28 @@ impl FrontEnd for Oracle {
     }
 }
 
+/// Errors the oracle adds to the truth: Gaussian noise on each temporal correction (σ in ¼-res
+/// px, per axis), a gain on the correction (1 = exact, < 1 under-predicts), and Gaussian noise on
+/// the disparity at which the block-matching scores peak.
+#[derive(Clone, Copy)]
+struct Errors {
+    flow_px: f64,
+    flow_gain: f64,
+    /// 0 = exact; 0.5 = the answer halfway between the truth and zero flow.
+    zero_flow_bias: f64,
+    /// Fraction of temporal answers off by a uniform error in ±4 ¼-res px (confidence unchanged).
+    outliers: f64,
+    stereo_px: f64,
+}
+
+const EXACT: Errors = Errors {
+    flow_px: 0.05,
+    flow_gain: 1.0,
+    zero_flow_bias: 0.0,
+    outliers: 0.0,
+    stereo_px: 0.0,
+};
+
 struct Outcome {
     ate_m: f64,
     path_m: f64,
@@ -304,6 +347,22 @@ struct Outcome {
 }
 
 fn run(scene: &str, trajectory: Option<&str>, wiring: Wiring, baseline_factor: f64) -> Outcome {
+    let config = TrackerConfig {
+        patches_per_frame: 96,
+        search_range: 60,
+        ..TrackerConfig::preset("mvsec").unwrap()
+    };
+    run_with(scene, trajectory, wiring, baseline_factor, config, EXACT)
+}
+
+fn run_with(
+    scene: &str,
+    trajectory: Option<&str>,
+    wiring: Wiring,
+    baseline_factor: f64,
+    config: TrackerConfig,
+    err: Errors,
+) -> Outcome {
     let duration_s = 10.0;
     let sim = Simulator::new(SimConfig {
         scene: scene.into(),
@@ -331,13 +390,8 @@ fn run(scene: &str, trajectory: Option<&str>, wiring: Wiring, baseline_factor: f
         width: w as usize,
         height: h as usize,
     };
-    let config = TrackerConfig {
-        patches_per_frame: 96,
-        search_range: 60,
-        ..TrackerConfig::preset("mvsec").unwrap()
-    };
     let truth_sim = sim.clone();
-    let oracle = Oracle::new(sim, wiring, 0.05);
+    let oracle = Oracle::new(sim, wiring, err);
     let mut tracker = Tracker::new(config, geometry, oracle).unwrap();
     let voxels = vec![1.0f32; 5 * w as usize * h as usize];
     let (mut lost, mut keyframes, mut rejected, mut initialised) = (0, 0, 0, false);
@@ -367,7 +421,18 @@ fn run(scene: &str, trajectory: Option<&str>, wiring: Wiring, baseline_factor: f
         .map(|s| sim::to_pose(&truth_sim.world_from_cam(CameraId::Left, s.t_us)).translation)
         .collect();
     let xs: Vec<[f64; 3]> = est.iter().map(|s| s.world_from_cam.translation).collect();
-    let a = umeyama(&xs, &gt, false).unwrap();
+    let Ok(a) = umeyama(&xs, &gt, false) else {
+        return Outcome {
+            ate_m: f64::NAN,
+            path_m: f64::NAN,
+            sim3_scale: f64::NAN,
+            frames: est.len(),
+            lost,
+            keyframes,
+            rejected,
+            initialised,
+        };
+    };
     let sim3_scale = umeyama(&xs, &gt, true).map_or(f64::NAN, |s| s.scale);
     let se: f64 = xs
         .iter()
@@ -469,4 +534,143 @@ fn halved_baseline_fails() {
     // The trajectory comes out at half size: ATE far above 0.2 %, Sim(3) scale ≈ 2.
     assert!(ratio > 0.01, "a halved baseline went unnoticed: {ratio}");
     assert!((o.sim3_scale - 2.0).abs() < 0.2, "scale {}", o.sim3_scale);
+}
+
+/// How accurate must a front end be? The oracle with the errors of a learned front end, on the
+/// three sequences, with the `sim` preset the binary uses on simulated rigs. A study, not a
+/// check: `cargo test --release --test tracker_oracle -- --ignored --nocapture`.
+#[test]
+#[ignore]
+fn study_tracker_tolerance_to_front_end_errors() {
+    let cases: &[(&str, Errors)] = &[
+        ("exact", EXACT),
+        (
+            "flow sigma 0.1",
+            Errors {
+                flow_px: 0.1,
+                ..EXACT
+            },
+        ),
+        (
+            "flow sigma 0.2",
+            Errors {
+                flow_px: 0.2,
+                ..EXACT
+            },
+        ),
+        (
+            "flow sigma 0.35",
+            Errors {
+                flow_px: 0.35,
+                ..EXACT
+            },
+        ),
+        (
+            "flow sigma 0.5",
+            Errors {
+                flow_px: 0.5,
+                ..EXACT
+            },
+        ),
+        (
+            "flow gain 0.5",
+            Errors {
+                flow_gain: 0.5,
+                ..EXACT
+            },
+        ),
+        (
+            "flow gain 0.25",
+            Errors {
+                flow_gain: 0.25,
+                ..EXACT
+            },
+        ),
+        (
+            "stereo sigma 0.2",
+            Errors {
+                stereo_px: 0.2,
+                ..EXACT
+            },
+        ),
+        (
+            "stereo sigma 0.4",
+            Errors {
+                stereo_px: 0.4,
+                ..EXACT
+            },
+        ),
+        (
+            "stereo sigma 0.8",
+            Errors {
+                stereo_px: 0.8,
+                ..EXACT
+            },
+        ),
+        (
+            "zero-flow bias 0.1",
+            Errors {
+                zero_flow_bias: 0.1,
+                ..EXACT
+            },
+        ),
+        (
+            "zero-flow bias 0.25",
+            Errors {
+                zero_flow_bias: 0.25,
+                ..EXACT
+            },
+        ),
+        (
+            "zero-flow bias 0.5",
+            Errors {
+                zero_flow_bias: 0.5,
+                ..EXACT
+            },
+        ),
+        (
+            "outliers 10 %",
+            Errors {
+                outliers: 0.1,
+                ..EXACT
+            },
+        ),
+        (
+            "outliers 25 %",
+            Errors {
+                outliers: 0.25,
+                ..EXACT
+            },
+        ),
+        (
+            "flow 0.35 + stereo 0.4",
+            Errors {
+                flow_px: 0.35,
+                stereo_px: 0.4,
+                ..EXACT
+            },
+        ),
+    ];
+    let seqs: &[(&str, Option<&str>)] = &[
+        ("room", None),
+        ("street", Some("handheld")),
+        ("room", Some("drone")),
+    ];
+    println!("| errors | room hand-held ATE % | street hand-held ATE % | room drone ATE % |");
+    println!("| --- | ---: | ---: | ---: |");
+    for (name, err) in cases {
+        let mut row = format!("| {name} |");
+        for (scene, traj) in seqs {
+            let o = run_with(
+                scene,
+                *traj,
+                Wiring::Normal,
+                1.0,
+                TrackerConfig::preset("sim").unwrap(),
+                *err,
+            );
+            row += &format!(" {:.3} ({} lost) |", 100.0 * o.ate_m / o.path_m, o.lost);
+        }
+        println!("{row}");
+    }
 }

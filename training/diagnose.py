@@ -56,6 +56,9 @@ def bilinear(fmap, x, y):
     return F.grid_sample(fmap[None], g, mode="bilinear", padding_mode="zeros", align_corners=False)[0, :, :, 0].t()
 
 
+ITERS = 1
+
+
 @torch.no_grad()
 def run(model, clip, search_range, rng):
     H, W = clip.height // 16 * 16, clip.width // 16 * 16
@@ -66,7 +69,7 @@ def run(model, clip, search_range, rng):
     fx, fy, cx, cy = clip.intrinsics
     K4 = (fx / 4, fy / 4, cx / 4, cy / 4)
     bf4 = clip.baseline_m * fx / 4
-    out = {"err": [], "zero": [], "probe": [], "stereo": [], "score_rank": [], "score_q": []}
+    out = {"err": [], "zero": [], "pred": [], "need": [], "probe": [], "stereo": [], "score_rank": [], "score_q": []}
     pf = model.patchify
     for a in range(0, clip.frames - 2, 2):
         b = a + 2
@@ -110,10 +113,21 @@ def run(model, clip, search_range, rng):
         corr = correlation(gmap, [corr_setup(fm), corr_setup(F.avg_pool2d(fm, 4, 4))], kk, jj, coords)
         net = torch.zeros(P, ia.shape[1])
         inp = ia[0][:, py, px].t()
-        _, delta, _ = update_op(model.update, net, inp, corr, ii, jj, kk)
+        net, delta, _ = update_op(model.update, net, inp, corr, ii, jj, kk)
+        # Further recurrent steps from the moved coordinates (the tracker revisits each edge on
+        # the frames that follow): the gain of the accumulated answer after each.
+        acc = delta.clone()
+        for it in range(1, ITERS):
+            moved = coords + acc[:, :, None, None]
+            corr_k = correlation(gmap, [corr_setup(fm), corr_setup(F.avg_pool2d(fm, 4, 4))], kk, jj, moved)
+            net, dk, _ = update_op(model.update, net, inp, corr_k, ii, jj, kk)
+            acc = acc + dk
+            out.setdefault(f"acc{it}", []).extend(acc.tolist())
         err = (delta - need).norm(dim=1)
         out["err"] += err.tolist()
         out["zero"] += need.norm(dim=1).tolist()
+        out["pred"] += delta.tolist()
+        out["need"] += need.tolist()
         out["probe"].append((float(delta.norm(dim=1).median()), float(need.norm(dim=1).median())))
         e = err.numpy()
         rs = np.argsort(np.argsort(ps.numpy()))
@@ -147,7 +161,10 @@ def main():
     ap.add_argument("--search-range", type=int, default=180, help="SEARCH_RANGE (full-res px)")
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--iters", type=int, default=1, help="update steps per patch (gain after each)")
     a = ap.parse_args()
+    global ITERS
+    ITERS = a.iters
     torch.set_num_threads(a.threads)
     model, size = load(a.weights)
     rng = np.random.default_rng(a.seed)
@@ -183,6 +200,31 @@ def main():
         print(f"| GT displacement of those patches | {pct(zero[big], 25):.2f} | {pct(zero[big], 50):.2f} | "
               f"{pct(zero[big], 75):.2f} | {pct(zero[big], 90):.2f} |")
     print()
+    # The terms of tests/tracker_oracle.rs's tolerance study: the answer is modelled as
+    # need·(1 − bias) + noise, with outliers (error beyond 4 σ of the rest).
+    pred, need = np.array(tot["pred"]), np.array(tot["need"])
+    if len(need):
+        gain = float((pred * need).sum() / max((need * need).sum(), 1e-12))
+        resid = pred - gain * need
+        rn = np.linalg.norm(resid, axis=1)
+        sigma = float(1.4826 * np.median(np.abs(resid - np.median(resid, 0)))) if len(resid) else float("nan")
+        out_frac = float(np.mean(rn > 4 * sigma * np.sqrt(2))) * 100
+        for lo, hi in [(0.0, 1.0), (1.0, 2.0), (2.0, 1e9)]:
+            sel = (zero >= lo) & (zero < hi)
+            if sel.any():
+                g = float((pred[sel] * need[sel]).sum() / max((need[sel] * need[sel]).sum(), 1e-12))
+                print(f"first-update gain on patches with GT displacement in [{lo:g}, {hi:g}) px: {g:.2f} "
+                      f"({sel.mean() * 100:.0f} % of patches)")
+        for it in range(1, a.iters):
+            acc = np.array(tot[f"acc{it}"])
+            gk = [float((acc[sel] * need[sel]).sum() / max((need[sel] * need[sel]).sum(), 1e-12))
+                  for sel in [(zero < 1), (zero >= 1) & (zero < 2), zero >= 2]]
+            ek = np.linalg.norm(acc - need, axis=1)
+            print(f"after {it + 1} update steps: gain {gk[0]:.2f} / {gk[1]:.2f} / {gk[2]:.2f} on [0, 1) / [1, 2) / "
+                  f"[2, inf) px; error median {np.median(ek):.2f}, p90 {np.percentile(ek, 90):.2f} px")
+        print(f"first-update gain (least squares of predicted on GT displacement): {gain:.2f} = zero-flow bias "
+              f"{1 - gain:.2f}; residual noise sigma (MAD, per axis) {sigma:.2f} px; outliers beyond 4 sigma "
+              f"{out_frac:.0f} %")
     better = float(np.mean(err < zero)) * 100
     print(f"patches whose first-update error is below the zero prediction's: {better:.0f} %")
     if len(probe):

@@ -28,6 +28,8 @@ def main():
     ap.add_argument("--sdevo", default="target/release/sdevo")
     ap.add_argument("--backend", default="cpu")
     ap.add_argument("--validation", action="store_true", help="the validation sequences instead of the test ones")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="tracker key passed to `sdevo run --set` (repeatable)")
     a = ap.parse_args()
     print("| sequence | frames initialised / stepped | ATE (m) | ATE (% of path) | standing still: ATE (m) | "
           "GT path (m) | estimated path (m) | RPE (cm/s) | wall (s) |")
@@ -37,6 +39,8 @@ def main():
         cmd = [a.sdevo, "run", spec, "--duration", str(d), "--backend", a.backend, "--eval", "--json", "-q"]
         if a.weights:
             cmd += ["--weights", a.weights]
+        for kv in a.set:
+            cmd += ["--set", kv]
         t0 = time.time()
         p = subprocess.run(cmd, capture_output=True, text=True)
         wall = time.time() - t0
