@@ -33,6 +33,10 @@ pub struct Conv2d {
     packed8: Vec<f32>,
     /// For the Winograd path ([`Conv2d::is_winograd`]): transformed weights `[36][cout/8][cin][8]`.
     pub(crate) wino: Vec<f32>,
+    /// For stride-2 convolutions with large kernels ([`Conv2d::is_s2d`]): the same convolution
+    /// as a stride-1 one over the four 2×2 phases of the padded input (space to depth): `4·cin`
+    /// channels, kernel `⌈k/2⌉`, run by the AVX-512 kernel.
+    s2d: Option<Box<Conv2d>>,
 }
 
 /// What the pass after each GEMM tile does besides adding the bias.
@@ -93,6 +97,7 @@ impl Conv2d {
             packed: Vec::new(),
             packed8: Vec::new(),
             wino: Vec::new(),
+            s2d: None,
         };
         if c.is_direct() {
             let (kk, lanes) = (cin * k * k, direct_lanes(cout));
@@ -115,6 +120,24 @@ impl Conv2d {
         if c.is_winograd() {
             c.wino = winograd::transform_weights(&c.weight, cout, cin);
         }
+        if c.is_s2d() {
+            // Phase channel c·4 + 2a + b, tap (my, mx) is tap (2my + a, 2mx + b) of channel c.
+            let k2 = k.div_ceil(2);
+            let mut w2 = vec![0.0f32; cout * 4 * cin * k2 * k2];
+            for o in 0..cout {
+                for ci in 0..cin {
+                    for ky in 0..k {
+                        for kx in 0..k {
+                            let c2 = ci * 4 + (ky % 2) * 2 + kx % 2;
+                            w2[((o * 4 * cin + c2) * k2 + ky / 2) * k2 + kx / 2] =
+                                c.weight[((o * cin + ci) * k + ky) * k + kx];
+                        }
+                    }
+                }
+            }
+            let inner = Conv2d::new(cout, 4 * cin, k2, 1, 0, w2, c.bias.clone());
+            c.s2d = Some(Box::new(inner));
+        }
         c
     }
 
@@ -127,6 +150,9 @@ impl Conv2d {
             .chain(self.packed8.iter_mut())
             .chain(self.wino.iter_mut())
             .for_each(|v| *v *= s);
+        if let Some(inner) = &mut self.s2d {
+            inner.scale(s);
+        }
     }
 
     /// Output size for an `h × w` input: `floor((n + 2·pad − k)/stride) + 1` per axis
@@ -169,6 +195,27 @@ impl Conv2d {
             && self.cout >= 16
             && self.cout.is_multiple_of(8)
             && has_avx512()
+    }
+
+    /// Stride-2 convolutions with kernels of 3 and more (the encoders' 7×7 input layer and the
+    /// 3×3 of layer2.0) on a CPU with AVX-512: as stride-1 convolutions over the input's 2×2
+    /// phases they run on the AVX-512 kernel (7×7: 4×4 taps over 4·cin channels, 1.31× the
+    /// multiplies; 3×3: 2×2 taps, 1.78×), 2–3× faster than im2col + faer on the loaded VM for
+    /// the 7×7, ~1.3–1.8× for the 3×3 (`encoder_layer_timing`).
+    fn is_s2d(&self) -> bool {
+        self.stride == 2
+            && self.k >= 3
+            && self.cout >= 16
+            && self.cout.is_multiple_of(8)
+            && has_avx512()
+    }
+
+    /// Size of the phase planes of an `h × w` input for [`Conv2d::is_s2d`] (output size plus
+    /// `⌈k/2⌉ − 1`), when the AVX-512 kernel runs the inner convolution (output ≥ 32 wide).
+    fn s2d_geom(&self, h: usize, w: usize) -> Option<(usize, usize)> {
+        let inner = self.s2d.as_ref()?;
+        let (ho, wo) = self.out_size(h, w)?;
+        (wo >= 32).then_some((ho + inner.k - 1, wo + inner.k - 1))
     }
 
     /// 3×3 stride-1 convolutions the AVX-512 kernel would run, with ≥ 8 input channels: these
@@ -260,6 +307,9 @@ impl Conv2d {
         }
         if let Some(g) = self.winograd_geom_if(h, w, wino) {
             return winograd::scratch_len(self.cin, self.cout, &g, winograd::slots(threads));
+        }
+        if let (Some((hq, wq)), Some(inner)) = (self.s2d_geom(h, w), &self.s2d) {
+            return 4 * self.cin * hq * wq + inner.scratch_len_if(hq, wq, threads, wino);
         }
         if self.is_wide() {
             let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
@@ -376,6 +426,12 @@ impl Conv2d {
                 (epi == Epilogue::BiasStats).then_some(stats),
                 threads,
             );
+            return;
+        }
+        if let (Some((hq, wq)), Some(inner)) = (self.s2d_geom(h, w), &self.s2d) {
+            let (phases, rest) = scratch.split_at_mut(4 * self.cin * hq * wq);
+            space_to_depth(input, self.cin, h, w, self.pad, hq, wq, phases);
+            inner.forward_if(phases, hq, wq, None, out, rest, epi, stats, threads, wino);
             return;
         }
         if self.is_direct() {
@@ -710,6 +766,62 @@ fn par_rows(y0: usize, y1: usize, par: faer::Par, f: &(dyn Fn(usize, usize) + Sy
     );
 }
 
+/// The 2×2 phases of the `p`-padded input `[c][h][w]`: plane `c·4 + 2a + b` of `[4c][hq][wq]`
+/// holds padded pixel `(2y + a, 2x + b)` at `(y, x)` (zero outside the input).
+#[allow(clippy::too_many_arguments)]
+fn space_to_depth(
+    input: &[f32],
+    c: usize,
+    h: usize,
+    w: usize,
+    p: usize,
+    hq: usize,
+    wq: usize,
+    out: &mut [f32],
+) {
+    // Output columns x whose input columns 2x − p and 2x + 1 − p are both inside the input.
+    let x_lo = p.div_ceil(2).min(wq);
+    let x_hi = ((w + p) / 2).clamp(x_lo, wq);
+    for ch in 0..c {
+        for a in 0..2 {
+            for y in 0..hq {
+                let (d0, d1) =
+                    out[((ch * 4 + 2 * a) * hq + y) * wq..][..(hq + 1) * wq].split_at_mut(hq * wq);
+                let (d0, d1) = (&mut d0[..wq], &mut d1[..wq]);
+                let iy = (2 * y + a) as isize - p as isize;
+                if iy < 0 || iy >= h as isize {
+                    d0.fill(0.0);
+                    d1.fill(0.0);
+                    continue;
+                }
+                let src = &input[(ch * h + iy as usize) * w..][..w];
+                let at = |ix: isize| {
+                    if ix >= 0 && ix < w as isize {
+                        src[ix as usize]
+                    } else {
+                        0.0
+                    }
+                };
+                for x in (0..x_lo).chain(x_hi..wq) {
+                    d0[x] = at((2 * x) as isize - p as isize);
+                    d1[x] = at((2 * x + 1) as isize - p as isize);
+                }
+                if x_hi > x_lo {
+                    let pairs = &src[2 * x_lo - p..2 * x_hi - p];
+                    for ((e, o), pr) in d0[x_lo..x_hi]
+                        .iter_mut()
+                        .zip(&mut d1[x_lo..x_hi])
+                        .zip(pairs.chunks_exact(2))
+                    {
+                        *e = pr[0];
+                        *o = pr[1];
+                    }
+                }
+            }
+        }
+    }
+}
+
 /// Copies `[c][h][w]` into `[c][h+2p][w+2p]` with a zero border; with `pre`, each value is
 /// instance-normalised (stats of its channel) and passed through a ReLU on the way.
 fn pad_planes(
@@ -997,6 +1109,11 @@ pub(crate) mod tests {
     fn gemm_conv_matches_direct_conv() {
         for &(cout, cin, k, s, p, h, w) in &[
             (8, 5, 7, 2, 3, 19, 23),
+            // Space to depth (stride 2, k ≥ 5, ≥ 32 output columns), odd and even sizes.
+            (32, 5, 7, 2, 3, 21, 77),
+            (16, 5, 7, 2, 3, 20, 66),
+            (16, 3, 5, 2, 2, 15, 70),
+            (32, 16, 3, 2, 1, 13, 70),
             (6, 4, 3, 1, 1, 17, 30),
             (6, 4, 3, 2, 1, 17, 30),
             (5, 4, 1, 2, 0, 9, 11),

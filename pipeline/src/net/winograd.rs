@@ -8,9 +8,9 @@
 //! kernel over groups of 32 tiles of one tile row.
 //!
 //! Vectors run over 16 horizontally adjacent tiles, whose inputs are every 4th column: the copy
-//! into the zero-padded buffer (which also applies the previous layer's instance norm and ReLU
-//! when asked) stores each padded row as four column phases (`x mod 4`), so every tile input is
-//! one contiguous load. The output transform adds the bias, applies the ReLU, gathers the
+//! of one tile row's six input rows into a zero-padded, per-thread buffer (which also applies
+//! the previous layer's instance norm and ReLU when asked) stores each padded row as four column
+//! phases (`x mod 4`), so every tile input is one contiguous load, and it stays in L2. The output transform adds the bias, applies the ReLU, gathers the
 //! instance-norm sums of the valid pixels and re-interleaves the phases into planar rows with
 //! masked stores (partial tiles at the right and bottom edges compute on zeros and are not
 //! stored).
@@ -57,6 +57,9 @@ pub fn winograd_enabled() -> bool {
 const NT: usize = 32;
 /// Positions of the 6×6 transformed tile.
 const XI: usize = 36;
+/// Floats between the product matrices (`[8][NT]`) of two positions, one line more than dense
+/// (see [`v_stride`]).
+const MB_STRIDE: usize = 8 * NT + 16;
 
 /// `G` of F(4, 3) (6×3).
 const G: [[f64; 3]; 6] = [
@@ -132,8 +135,6 @@ pub(crate) struct Geom {
     ntx: usize,
     /// Floats per column phase of a padded row (`ntx + 16`).
     q: usize,
-    /// Padded rows (`4·nty + 2`).
-    rows: usize,
 }
 
 impl Geom {
@@ -152,23 +153,31 @@ impl Geom {
             nty,
             ntx,
             q: ntx + 16,
-            rows: 4 * nty + 2,
         })
     }
 
-    fn plane(&self) -> usize {
-        self.rows * 4 * self.q
+    /// Floats of the six padded, phase-split input rows of one tile row, per channel.
+    fn band(&self) -> usize {
+        6 * 4 * self.q
     }
 }
 
-/// Per-thread floats: the transformed input of one group and the products of 8 channels.
-fn slot_len(cin: usize) -> usize {
-    XI * cin * NT + XI * 8 * NT
+/// Per-thread floats: the padded input rows of one tile row, the transformed input of one
+/// group and the products of 8 channels (≤ ~0.7 MB for 64 channels at 160 wide: L2-resident).
+fn slot_len(cin: usize, g: &Geom) -> usize {
+    cin * g.band() + XI * v_stride(cin) + XI * MB_STRIDE
+}
+
+/// Floats between the transformed-input matrices of two positions ξ: `cin·NT` plus one cache
+/// line, so the 36 stores of one tile's transform do not all map to one L1 set (`cin·NT` floats
+/// is a multiple of 4 KiB).
+fn v_stride(cin: usize) -> usize {
+    cin * NT + 16
 }
 
 /// Scratch floats for one call with `slots` threads.
 pub(crate) fn scratch_len(cin: usize, cout: usize, g: &Geom, slots: usize) -> usize {
-    cin * g.plane() + 2 * cout * g.nty + slots.max(1) * slot_len(cin) + 16
+    2 * cout * g.nty + slots.max(1) * slot_len(cin, g)
 }
 
 /// Threads the row split may use (one scratch slot each).
@@ -217,19 +226,12 @@ pub(crate) fn forward(
     assert!(pre.is_none_or(|s| s.sum.len() >= cin && s.sumsq.len() >= cin));
     let nslots = slots(threads);
     assert!(scratch.len() >= scratch_len(cin, cout, g, nslots));
-    let (padded, rest) = scratch.split_at_mut(cin * g.plane());
-    let (rowstats, slot_mem) = rest.split_at_mut(2 * cout * g.nty);
-    #[cfg(target_arch = "x86_64")]
-    // SAFETY: AVX-512F asserted above; `padded` holds `cin` padded planes.
-    unsafe {
-        avx512::pad_deinterleave(input, cin, g, pre, padded)
-    };
+    let (rowstats, slot_mem) = scratch.split_at_mut(2 * cout * g.nty);
     let ptrs = Ptrs {
         out: out.as_mut_ptr(),
         rowstats: rowstats.as_mut_ptr(),
         slots: slot_mem.as_mut_ptr(),
     };
-    let padded: &[f32] = padded;
     let want_stats = stats.is_some();
     let run = |ty0: usize, ty1: usize, slot: usize| {
         #[cfg(target_arch = "x86_64")]
@@ -237,7 +239,7 @@ pub(crate) fn forward(
         // tile rows `ty0..ty1` are this call's alone; the asserts above bound every buffer.
         unsafe {
             avx512::rows(
-                u, bias, cin, cout, padded, g, ptrs, slot, ty0, ty1, relu, want_stats,
+                u, bias, cin, cout, input, pre, g, ptrs, slot, ty0, ty1, relu, want_stats,
             )
         };
         #[cfg(not(target_arch = "x86_64"))]
@@ -284,7 +286,7 @@ fn par_slots(
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{ChannelStats, Geom, NT, Ptrs, XI, slot_len};
+    use super::{ChannelStats, Geom, MB_STRIDE, NT, Ptrs, XI, slot_len, v_stride};
     use std::arch::x86_64::*;
 
     /// `Bᵀ d` for one column of six vectors.
@@ -346,21 +348,20 @@ mod avx512 {
         unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }
     }
 
-    /// Copies `[cin][h][w]` into the padded, phase-split buffer: padded row `Y`, column
-    /// `X = 4q + p` (input column `X − pad`) at `((c·rows + Y)·4 + p)·q_len + q`; zero outside
-    /// the input. With `pre`, values are instance-normalised and ReLU'd on the way.
-    ///
-    /// # Safety
-    /// AVX-512F must be available; `input` holds `cin·h·w` floats, `padded` `cin·plane`.
+    /// Copies the six input rows of tile row `ty` (`[cin][h][w]`) into the padded, phase-split
+    /// buffer: padded row `Y = 4·ty + r`, column `X = 4q + p` (input row `Y − pad`, column
+    /// `X − pad`) at `((c·6 + r)·4 + p)·q_len + q`; zero outside the input. With `pre`, values
+    /// are instance-normalised and ReLU'd on the way.
     #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn pad_deinterleave(
+    fn pad_deinterleave(
         input: &[f32],
         cin: usize,
         g: &Geom,
         pre: Option<&ChannelStats>,
+        ty: usize,
         padded: &mut [f32],
     ) {
-        assert!(input.len() >= cin * g.h * g.w && padded.len() >= cin * g.plane());
+        assert!(input.len() >= cin * g.h * g.w && padded.len() >= cin * g.band());
         // Step 1 (within pairs of vectors): phases 0 | 1 and 2 | 3 of 32 columns.
         let e01 = idx([0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29]);
         let e23 = idx([2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31]);
@@ -380,9 +381,21 @@ mod avx512 {
                 None => (0.0, 1.0),
             };
             let (mv, rv) = (_mm512_set1_ps(mean), _mm512_set1_ps(rstd));
-            for yp in 0..g.rows {
-                let dst = &mut padded[(c * g.rows + yp) * row_len..][..row_len];
-                let y = yp as isize - g.pad as isize;
+            // The next tile row's four new input rows of this channel, towards L2: 6·cin short
+            // row streams are too many for the hardware prefetcher, and the input planes are
+            // far larger than L2.
+            let y_next = (4 * ty + 6) as isize - g.pad as isize;
+            let (y_lo, y_hi) = (y_next.max(0), (y_next + 4).min(g.h as isize));
+            if y_lo < y_hi {
+                let rows = &input[(c * g.h + y_lo as usize) * g.w..(c * g.h + y_hi as usize) * g.w];
+                for line in (0..rows.len()).step_by(16) {
+                    // SAFETY: `line` indexes inside `rows`; a prefetch has no other effect.
+                    unsafe { _mm_prefetch::<_MM_HINT_T1>(rows.as_ptr().add(line).cast()) };
+                }
+            }
+            for r in 0..6 {
+                let dst = &mut padded[(c * 6 + r) * row_len..][..row_len];
+                let y = (4 * ty + r) as isize - g.pad as isize;
                 if y < 0 || y >= g.h as isize {
                     dst.fill(0.0);
                     continue;
@@ -440,7 +453,8 @@ mod avx512 {
         bias: &[f32],
         cin: usize,
         cout: usize,
-        padded: &[f32],
+        input: &[f32],
+        pre: Option<&ChannelStats>,
         g: &Geom,
         ptrs: Ptrs,
         slot: usize,
@@ -449,11 +463,18 @@ mod avx512 {
         relu: bool,
         stats: bool,
     ) {
-        // SAFETY: slot memory is `slot_len(cin)` floats per slot (caller's contract).
-        let v = unsafe { ptrs.slots.add(slot * slot_len(cin)) };
-        // SAFETY: as above; the products follow the transformed input.
-        let mb = unsafe { v.add(XI * cin * NT) };
+        // SAFETY: slot memory is `slot_len(cin, g)` floats per slot (caller's contract): the
+        // padded rows, then the transformed input, then the products.
+        let padded = unsafe {
+            std::slice::from_raw_parts_mut(ptrs.slots.add(slot * slot_len(cin, g)), cin * g.band())
+        };
+        // SAFETY: as above.
+        let v = unsafe { padded.as_mut_ptr().add(cin * g.band()) };
+        // SAFETY: as above.
+        let mb = unsafe { v.add(XI * v_stride(cin)) };
         for ty in ty0..ty1 {
+            pad_deinterleave(input, cin, g, pre, ty, padded);
+            let padded: &[f32] = padded;
             if stats {
                 for o in 0..cout {
                     // SAFETY: row stats are [2][cout][nty]; tile row `ty` is this call's.
@@ -503,9 +524,10 @@ mod avx512 {
     ) {
         let (q, row_len) = (g.q, 4 * g.q);
         let zero = _mm512_setzero_ps();
+        let vs = v_stride(cin);
         // Input transform: V[ξ][c][n].
         for c in 0..cin {
-            let base = &padded[(c * g.rows + 4 * ty) * row_len..][..6 * row_len];
+            let base = &padded[c * 6 * row_len..][..6 * row_len];
             for s in 0..NV {
                 let q0 = t0 + 16 * s;
                 let mut t = [[zero; 6]; 6];
@@ -523,9 +545,7 @@ mod avx512 {
                 for (i, ti) in t.iter().enumerate() {
                     for (k, x) in bt(*ti).into_iter().enumerate() {
                         // SAFETY: ξ < 36, c < cin, n + 16 ≤ NT: inside the slot's V.
-                        unsafe {
-                            _mm512_storeu_ps(v.add(((i * 6 + k) * cin + c) * NT + 16 * s), x)
-                        };
+                        unsafe { _mm512_storeu_ps(v.add((i * 6 + k) * vs + c * NT + 16 * s), x) };
                     }
                 }
             }
@@ -542,7 +562,7 @@ mod avx512 {
             for xi in 0..XI {
                 let up = u[(xi * nob + ob) * cin * 8..][..cin * 8].as_ptr();
                 // SAFETY: inside the slot's V (ξ < 36).
-                let vp = unsafe { v.add(xi * cin * NT) };
+                let vp = unsafe { v.add(xi * vs) };
                 let mut acc = [[zero; NV]; 8];
                 for c in 0..cin {
                     let mut x = [zero; NV];
@@ -561,7 +581,7 @@ mod avx512 {
                 for (o, ac) in acc.iter().enumerate() {
                     for (s, a) in ac.iter().enumerate() {
                         // SAFETY: inside the slot's products [36][8][NT].
-                        unsafe { _mm512_storeu_ps(mb.add((xi * 8 + o) * NT + 16 * s), *a) };
+                        unsafe { _mm512_storeu_ps(mb.add(xi * MB_STRIDE + o * NT + 16 * s), *a) };
                     }
                 }
             }
@@ -581,7 +601,7 @@ mod avx512 {
                         for (i, mi) in m.iter_mut().enumerate() {
                             // SAFETY: inside the slot's products.
                             *mi = unsafe {
-                                _mm512_loadu_ps(mb.add(((i * 6 + k) * 8 + o) * NT + 16 * s))
+                                _mm512_loadu_ps(mb.add((i * 6 + k) * MB_STRIDE + o * NT + 16 * s))
                             };
                         }
                         for (y, x) in at(m).into_iter().enumerate() {
@@ -881,7 +901,7 @@ mod tests {
 }
 
 /// Per-layer timing of the official encoders' convolutions at 640×480, each layer run directly
-/// and (for the stride-1 3×3 ones) as Winograd, one thread, best of 5; a profile, not a test:
+/// and (for the stride-1 3×3 ones) as Winograd, one thread, best of 12; a profile, not a test:
 ///
 ///     cargo test --release -p pipeline --lib encoder_layer_timing -- --ignored --nocapture
 #[cfg(test)]
@@ -918,36 +938,39 @@ mod timing {
                 .max(conv.scratch_len_if(h, w, th, false));
             let mut scratch = vec![0.0; len];
             let mut st = ChannelStats::default();
+            let has_wino = !conv.wino.is_empty();
             let mut time = |wino: bool| {
-                (0..6)
-                    .map(|_| {
-                        let t = std::time::Instant::now();
-                        conv.forward_if(
-                            &x,
-                            h,
-                            w,
-                            None,
-                            &mut y,
-                            &mut scratch,
-                            Epilogue::BiasStats,
-                            &mut st,
-                            th,
-                            wino,
-                        );
-                        t.elapsed().as_secs_f64()
-                    })
-                    .skip(1)
-                    .fold(f64::MAX, f64::min)
+                let t = std::time::Instant::now();
+                conv.forward_if(
+                    &x,
+                    h,
+                    w,
+                    None,
+                    &mut y,
+                    &mut scratch,
+                    Epilogue::BiasStats,
+                    &mut st,
+                    th,
+                    wino,
+                );
+                t.elapsed().as_secs_f64()
             };
-            let d = time(false);
+            // Alternating, best of 12 after a warm-up (the machine is shared).
+            let (mut d, mut t) = (f64::MAX, f64::MAX);
+            for i in 0..13 {
+                let di = time(false);
+                let ti = if has_wino { time(true) } else { 0.0 };
+                if i > 0 {
+                    (d, t) = (d.min(di), t.min(ti));
+                }
+            }
             let gflop = 2.0 * conv.macs(h, w) as f64 / 1e9;
             let mut line = format!(
                 "{name:30} x{count}: direct {:7.2} ms ({:5.1} GFLOP/s)",
                 d * 1e3,
                 gflop / d
             );
-            if !conv.wino.is_empty() {
-                let t = time(true);
+            if has_wino {
                 line += &format!(
                     ", Winograd {:7.2} ms ({:5.1} direct-equivalent GFLOP/s, {:5.1} executed), {:.2}x",
                     t * 1e3,
