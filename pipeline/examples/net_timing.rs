@@ -52,6 +52,8 @@ fn main() {
     let fnet_direct = best(reps, || net.run_fnet(&v, h, w, &mut s, &mut o).unwrap());
     let inet_direct = best(reps, || net.run_inet(&v, h, w, &mut s, &mut o).unwrap());
     pipeline::net::set_winograd(wino);
+    // Multiplies executed (Winograd and space-to-depth layers count what their kernels run).
+    let [fx, ix, sx] = net.encoder_executed_macs(h, w);
     let fnet = best(reps, || net.run_fnet(&v, h, w, &mut s, &mut o).unwrap());
     let inet = best(reps, || net.run_inet(&v, h, w, &mut s, &mut o).unwrap());
     let scorer = best(reps, || net.run_scorer(&v, h, w, &mut s, &mut o).unwrap());
@@ -164,6 +166,10 @@ fn main() {
     println!(
         "{{\"fnet_640x480\": {fnet}, \"inet_640x480\": {inet}, \"fnet_640x480_direct\": {fnet_direct}, \
          \"inet_640x480_direct\": {inet_direct}, \"scorer_640x480\": {scorer}, \
-         \"update_1000_edges\": {update}, \"update_1000_edges_dense\": {update_dense}, \"corr_1000_edges\": {corr}, \"gemm_1024\": {gemm}}}"
+         \"executed_gmac\": {{\"fnet_640x480\": {}, \"inet_640x480\": {}, \"scorer_640x480\": {}}}, \
+         \"update_1000_edges\": {update}, \"update_1000_edges_dense\": {update_dense}, \"corr_1000_edges\": {corr}, \"gemm_1024\": {gemm}}}",
+        fx as f64 / 1e9,
+        ix as f64 / 1e9,
+        sx as f64 / 1e9
     );
 }

@@ -172,6 +172,20 @@ impl Conv2d {
         (ho * wo * self.cout * self.cin * self.k * self.k) as u64
     }
 
+    /// Multiplies the kernels execute for an `h × w` input on this CPU, with the Winograd
+    /// switch as it is: Winograd layers count 36·cin·cout per 4×4 tile (the tiles of a row
+    /// rounded up to 16), space-to-depth layers their zero-padded phase kernels; the others
+    /// [`Conv2d::macs`]. Transforms are not counted.
+    pub fn executed_macs(&self, h: usize, w: usize) -> u64 {
+        if let Some(g) = self.winograd_geom_if(h, w, winograd::winograd_enabled()) {
+            return (g.tiles() * 36 * self.cin * self.cout) as u64;
+        }
+        if let (Some((hq, wq)), Some(inner)) = (self.s2d_geom(h, w), &self.s2d) {
+            return inner.macs(hq, wq);
+        }
+        self.macs(h, w)
+    }
+
     fn is_pointwise(&self) -> bool {
         self.k == 1 && self.stride == 1 && self.pad == 0
     }

@@ -54,19 +54,28 @@ impl Encoder {
 
     /// Multiply-accumulates for an `h × w` input.
     pub fn macs(&self, h: usize, w: usize) -> u64 {
+        self.count(h, w, Conv2d::macs)
+    }
+
+    /// Multiplies executed on this CPU ([`Conv2d::executed_macs`]).
+    pub fn executed_macs(&self, h: usize, w: usize) -> u64 {
+        self.count(h, w, Conv2d::executed_macs)
+    }
+
+    fn count(&self, h: usize, w: usize, f: impl Fn(&Conv2d, usize, usize) -> u64) -> u64 {
         let Some((h2, w2)) = self.conv1.out_size(h, w) else {
             return 0;
         };
         let (h4, w4) = self.out_size(h, w).unwrap_or((0, 0));
-        let mut m = self.conv1.macs(h, w);
+        let mut m = f(&self.conv1, h, w);
         for b in &self.layer1 {
-            m += b.conv1.macs(h2, w2) + b.conv2.macs(h2, w2);
+            m += f(&b.conv1, h2, w2) + f(&b.conv2, h2, w2);
         }
         let b = &self.layer2[0];
-        m += b.conv1.macs(h2, w2) + b.conv2.macs(h4, w4);
-        m += b.down.as_ref().map_or(0, |d| d.macs(h2, w2));
+        m += f(&b.conv1, h2, w2) + f(&b.conv2, h4, w4);
+        m += b.down.as_ref().map_or(0, |d| f(d, h2, w2));
         let b = &self.layer2[1];
-        m += b.conv1.macs(h4, w4) + b.conv2.macs(h4, w4) + self.conv2.macs(h4, w4);
+        m += f(&b.conv1, h4, w4) + f(&b.conv2, h4, w4) + f(&self.conv2, h4, w4);
         m
     }
 
@@ -269,9 +278,18 @@ impl Scorer {
 
     /// Multiply-accumulates for an `h × w` input.
     pub fn macs(&self, h: usize, w: usize) -> u64 {
+        self.count(h, w, Conv2d::macs)
+    }
+
+    /// Multiplies executed on this CPU ([`Conv2d::executed_macs`]).
+    pub fn executed_macs(&self, h: usize, w: usize) -> u64 {
+        self.count(h, w, Conv2d::executed_macs)
+    }
+
+    fn count(&self, h: usize, w: usize, f: impl Fn(&Conv2d, usize, usize) -> u64) -> u64 {
         let (mut hh, mut ww, mut m) = (h, w, 0);
         for c in &self.convs {
-            m += c.macs(hh, ww);
+            m += f(c, hh, ww);
             (hh, ww) = c.out_size(hh, ww).unwrap_or((0, 0));
         }
         m

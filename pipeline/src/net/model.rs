@@ -282,6 +282,17 @@ impl DevoNet {
         ]
     }
 
+    /// Multiplies (fnet, inet, scorer) execute on this CPU for an `h × w` input with the paths
+    /// chosen (Winograd, space to depth; see `Conv2d::executed_macs`), against the direct
+    /// convolution's [`DevoNet::encoder_macs`].
+    pub fn encoder_executed_macs(&self, h: usize, w: usize) -> [u64; 3] {
+        [
+            self.fnet.executed_macs(h, w),
+            self.inet.executed_macs(h, w),
+            self.scorer.executed_macs(h, w),
+        ]
+    }
+
     /// Feature-grid size for an `h × w` voxel grid.
     pub fn feature_size(&self, h: usize, w: usize) -> Option<(usize, usize)> {
         self.fnet.out_size(h, w)

@@ -156,6 +156,11 @@ impl Geom {
         })
     }
 
+    /// Tiles computed (tile rows × tiles per row rounded up to 16).
+    pub(crate) fn tiles(&self) -> usize {
+        self.nty * self.ntx
+    }
+
     /// Floats of the six padded, phase-split input rows of one tile row, per channel.
     fn band(&self) -> usize {
         6 * 4 * self.q
