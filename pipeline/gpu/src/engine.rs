@@ -223,6 +223,11 @@ struct UpdateRes {
     edges: wgpu::Buffer,
     coords: wgpu::Buffer,
     r0: wgpu::Buffer,
+    /// `[E]`: the centre pixel of each `r0` row (stereo scores), picked by `r0_centre_step`
+    /// through the fixed index buffer `r0_centre_idx` (`9e + 4`, written once).
+    r0_centre: wgpu::Buffer,
+    _r0_centre_idx: wgpu::Buffer,
+    r0_centre_step: Step,
     steps: Vec<Step>,
     kinds: Vec<Kind>,
     corr_step: Step,
@@ -946,6 +951,44 @@ impl GpuEngine {
         )
     }
 
+    /// [`GpuEngine::correlation_r0`] reading back only each edge's centre pixel (`out` `[E]`,
+    /// the value at index 4 of its 3×3 row): the stereo block-matching scores, a ninth of the
+    /// bytes.
+    pub fn correlation_r0_centres(
+        &mut self,
+        edges: &[CorrEdge],
+        coords: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), GpuError> {
+        if out.len() != edges.len() {
+            return Err(GpuError::Net(NetError::EdgeShape {
+                what: "corr_r0 centres",
+                len: out.len(),
+                edges: edges.len(),
+                per_edge: 1,
+            }));
+        }
+        if edges.is_empty() {
+            return Ok(());
+        }
+        self.upload_corr_edges(edges, coords)?;
+        let e = edges.len();
+        self.gpu.set(
+            &mut self.upd.r0_centre_step,
+            p16(&[e as u32, 1]),
+            grid(e, 256),
+        );
+        let mut enc = self.gpu.encoder();
+        self.gpu
+            .record(&mut enc, [&self.upd.r0_step, &self.upd.r0_centre_step]);
+        self.gpu.finish_read(
+            enc,
+            &self.upd.staging,
+            &mut [(&self.upd.r0_centre, 0, out)],
+            "correlation r0 centres",
+        )
+    }
+
     #[allow(clippy::too_many_arguments)]
     fn prepare_update(
         &mut self,
@@ -1537,6 +1580,10 @@ impl UpdateRes {
         let edges = f(2 * e, "edges")?;
         let coords = f(18 * e, "coords")?;
         let r0 = f(9 * e, "r0")?;
+        let r0_centre = f(e, "r0 centres")?;
+        let centre_idx: Vec<i32> = (0..e as i32).map(|i| 9 * i + 4).collect();
+        let r0_centre_idx =
+            gpu.buf("r0 centre rows", e, Some(bytemuck::cast_slice(&centre_idx)))?;
         let inp_idx = f(e, "context rows")?;
         let u = &w.update;
         let z = [0u32; 16];
@@ -1574,6 +1621,7 @@ impl UpdateRes {
         debug_assert_eq!(steps.len(), kinds.len());
         let corr_step = s(K::Corr, &[patches, l1, l2, &edges, &coords, &corr]);
         let r0_step = s(K::CorrR0, &[patches, l1, &edges, &coords, &r0]);
+        let r0_centre_step = s(K::Gather, &[&r0, &r0_centre_idx, &r0_centre]);
         let inp_step = s(K::Gather, &[context, &inp_idx, &inp]);
         let staging = gpu.staging(e * (d + 4).max(CORR_FEATURES));
         Ok(UpdateRes {
@@ -1590,6 +1638,9 @@ impl UpdateRes {
             edges,
             coords,
             r0,
+            r0_centre,
+            _r0_centre_idx: r0_centre_idx,
+            r0_centre_step,
             steps,
             kinds,
             corr_step,

@@ -6,7 +6,8 @@
 //! there), and so do the recurrent states: one device bank per [`StateSet`], rebuilt on the
 //! device when the tracker adds, drops or reorders edges ([`FrontEnd::remap_states`]: a buffer
 //! clear for appends, else a 4-byte-per-row map and one gather kernel). Per update call only the
-//! edge arrays and coordinates go up and only the heads (`delta`, `weight`) come down.
+//! edge arrays and coordinates go up and only the heads (`delta`, `weight`) come down; block
+//! matching reads back one score per candidate (the centre of its 3×3 correlation).
 //! [`GpuFrontEnd::traffic`] counts the bytes.
 
 use pipeline::net::{CorrEdge, DevoNet, Edges, PatchSelector, SplitMix64, StateDict};
@@ -49,7 +50,6 @@ pub struct GpuFrontEnd {
     jj: Vec<i64>,
     kk: Vec<i64>,
     bm_coords: Vec<f32>,
-    bm_out: Vec<f32>,
     delta_scratch: Vec<f32>,
     /// The device state banks, per [`StateSet::index`] (opened in [`FrontEnd::prepare`]).
     banks: Option<[StatesId; 3]>,
@@ -89,7 +89,6 @@ impl GpuFrontEnd {
             jj: Vec::new(),
             kk: Vec::new(),
             bm_coords: Vec::new(),
-            bm_out: Vec::new(),
             delta_scratch: Vec::new(),
             banks: None,
             host_states: None,
@@ -402,17 +401,12 @@ impl FrontEnd for GpuFrontEnd {
             }
         }
         let e = self.cedges.len();
-        if self.bm_out.len() < 9 * e {
-            self.bm_out.resize(9 * e, 0.0);
-        }
         let engine = self
             .engine
             .as_mut()
             .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
-        engine.correlation_r0(&self.cedges, &self.bm_coords, &mut self.bm_out[..9 * e])?;
-        for (i, s) in scores[..patches.len() * n].iter_mut().enumerate() {
-            *s = self.bm_out[9 * i + 4];
-        }
+        // Only the centre pixel of each candidate's 3×3 correlation comes back.
+        engine.correlation_r0_centres(&self.cedges, &self.bm_coords, &mut scores[..e])?;
         Ok(())
     }
 

@@ -248,6 +248,12 @@ fn correlation_radius_3_and_0_match_cpu_and_reference() {
     correlation_r0(&s.gmap, &[&s.pyr[0], &s.pyr[1]], &s.edges, coords, &mut cr0);
     check("correlation r=0 vs cpu", &r0, &cr0);
     check("correlation r=0 vs torch", &r0, &t["corr_r0"].data);
+    // The stereo scores' read-back: only each row's centre, the same bits.
+    let mut centres = vec![0.0; e];
+    g.correlation_r0_centres(&s.edges, coords, &mut centres)
+        .unwrap();
+    let want: Vec<f32> = r0.chunks_exact(9).map(|r| r[4]).collect();
+    assert_eq!(centres, want, "r=0 centres");
     // Non-finite and far-away coordinates give zeros on both backends.
     let mut bad = coords[..18].to_vec();
     bad[0] = f32::NAN;
