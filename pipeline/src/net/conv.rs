@@ -172,6 +172,41 @@ impl Conv2d {
         (ho * wo * self.cout * self.cin * self.k * self.k) as u64
     }
 
+    /// `out = ReLU(skip + ReLU(conv(input) + bias))` (the end of a residual block without
+    /// normalisation) in one pass, when this convolution runs as Winograd for an `h × w` input;
+    /// returns false (and does nothing) otherwise.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn forward_residual(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        skip: &[f32],
+        out: &mut [f32],
+        scratch: &mut [f32],
+        threads: Threads,
+    ) -> bool {
+        let Some(g) = self.winograd_geom_if(h, w, winograd::winograd_enabled()) else {
+            return false;
+        };
+        winograd::forward(
+            &self.wino,
+            &self.bias,
+            self.cin,
+            self.cout,
+            input,
+            &g,
+            None,
+            out,
+            scratch,
+            true,
+            None,
+            Some(skip),
+            threads,
+        );
+        true
+    }
+
     /// Multiplies the kernels execute for an `h × w` input on this CPU, with the Winograd
     /// switch as it is: Winograd layers count 36·cin·cout per 4×4 tile (the tiles of a row
     /// rounded up to 16), space-to-depth layers their zero-padded phase kernels; the others
@@ -438,6 +473,7 @@ impl Conv2d {
                 scratch,
                 epi == Epilogue::BiasRelu,
                 (epi == Epilogue::BiasStats).then_some(stats),
+                None,
                 threads,
             );
             return;

@@ -172,66 +172,105 @@ impl Encoder {
             }
         };
         let [a, b, c] = half;
-        // conv1 → norm1 → ReLU into a.
+        // conv1 → norm1 → ReLU into a. With instance norm, norm1 + ReLU are left to a's two
+        // readers (layer1.0's first conv while it pads its input, its residual end) when the
+        // conv can fuse it, saving a pass over a; conv1's stats wait in `stats3` meanwhile.
         self.conv1
-            .forward(x, h, w, a, col, epi_relu, stats, threads);
-        if inst {
-            instance_norm_apply(a, h2 * w2, stats, true);
+            .forward(x, h, w, a, col, epi_relu, stats3, threads);
+        let mut a_raw = inst && self.layer1[0].conv1.fuses_input_norm(h2, w2);
+        if inst && !a_raw {
+            instance_norm_apply(a, h2 * w2, stats3, true);
         }
-        // layer1: two stride-1 blocks, a → a (via b, c).
+        // layer1: two stride-1 blocks, a → a (via b, c). Without norm, the block's end
+        // ReLU(a + ReLU(conv2)) is fused into conv2 when it runs as Winograd.
         for blk in &self.layer1 {
-            blk.conv1
-                .forward(a, h2, w2, b, col, epi_relu, stats, threads);
-            second(&blk.conv2, b, h2, w2, stats, c, col, stats2);
+            if a_raw {
+                blk.conv1
+                    .forward_pre(a, h2, w2, Some(stats3), b, col, epi_relu, stats, threads);
+            } else {
+                blk.conv1
+                    .forward(a, h2, w2, b, col, epi_relu, stats, threads);
+            }
             let n = blk.conv2.cout * h2 * w2;
-            residual_finish(
-                &mut c[..n],
-                &a[..n],
-                h2 * w2,
-                inst.then_some(&*stats2),
-                None,
-            );
+            if inst
+                || !blk
+                    .conv2
+                    .forward_residual(b, h2, w2, &a[..n], c, col, threads)
+            {
+                second(&blk.conv2, b, h2, w2, stats, c, col, stats2);
+                residual_finish(
+                    &mut c[..n],
+                    &a[..n],
+                    h2 * w2,
+                    inst.then_some(&*stats2),
+                    a_raw.then_some(&*stats3),
+                    a_raw,
+                );
+            }
+            a_raw = false;
             std::mem::swap(a, c);
         }
         // layer2.0: stride-2 block with a 1×1 stride-2 shortcut.
         let [p, q, r] = quarter;
         let blk = &self.layer2[0];
         let plane = h4 * w4;
+        let n = blk.conv2.cout * plane;
         blk.conv1
             .forward(a, h2, w2, p, col, epi_relu, stats, threads);
-        second(&blk.conv2, p, h4, w4, stats, q, col, stats2);
         let down = blk
             .down
             .as_ref()
             .expect("layer2.0 always has a downsample (checked at load)");
         down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
-        let n = blk.conv2.cout * plane;
-        residual_finish(
-            &mut q[..n],
-            &r[..n],
-            plane,
-            inst.then_some(&*stats2),
-            inst.then_some(&*stats3),
-        );
+        if inst
+            || !blk
+                .conv2
+                .forward_residual(p, h4, w4, &r[..n], q, col, threads)
+        {
+            second(&blk.conv2, p, h4, w4, stats, q, col, stats2);
+            residual_finish(
+                &mut q[..n],
+                &r[..n],
+                plane,
+                inst.then_some(&*stats2),
+                inst.then_some(&*stats3),
+                false,
+            );
+        }
         // layer2.1: q → p.
         let blk = &self.layer2[1];
         blk.conv1
             .forward(q, h4, w4, r, col, epi_relu, stats, threads);
-        second(&blk.conv2, r, h4, w4, stats, p, col, stats2);
-        residual_finish(&mut p[..n], &q[..n], plane, inst.then_some(&*stats2), None);
+        if inst
+            || !blk
+                .conv2
+                .forward_residual(r, h4, w4, &q[..n], p, col, threads)
+        {
+            second(&blk.conv2, r, h4, w4, stats, p, col, stats2);
+            residual_finish(
+                &mut p[..n],
+                &q[..n],
+                plane,
+                inst.then_some(&*stats2),
+                None,
+                false,
+            );
+        }
         // conv2 (pre-scaled by 1/4), no norm, no activation.
         self.conv2
             .forward(p, h4, w4, out, col, Epilogue::Bias, stats, threads);
     }
 }
 
-/// `y ← ReLU(s' + ReLU(N(y)))` with `s' = N3(s)` when shortcut stats are given, else `s`.
+/// `y ← ReLU(s' + ReLU(N(y)))` with `s' = N3(s)` when shortcut stats are given, else `s`;
+/// with `skip_relu`, `s' = ReLU(N3(s))`.
 fn residual_finish(
     y: &mut [f32],
     s: &[f32],
     plane: usize,
     ystats: Option<&ChannelStats>,
     sstats: Option<&ChannelStats>,
+    skip_relu: bool,
 ) {
     let ms = |st: Option<&ChannelStats>, o: usize| match st {
         Some(st) => {
@@ -244,8 +283,14 @@ fn residual_finish(
     for (o, (yc, sc)) in y.chunks_mut(plane).zip(s.chunks(plane)).enumerate() {
         let (ym, yr) = ms(ystats, o);
         let (sm, sr) = ms(sstats, o);
-        for (v, &sv) in yc.iter_mut().zip(sc) {
-            *v = ((sv - sm) * sr + ((*v - ym) * yr).max(0.0)).max(0.0);
+        if skip_relu {
+            for (v, &sv) in yc.iter_mut().zip(sc) {
+                *v = (((sv - sm) * sr).max(0.0) + ((*v - ym) * yr).max(0.0)).max(0.0);
+            }
+        } else {
+            for (v, &sv) in yc.iter_mut().zip(sc) {
+                *v = ((sv - sm) * sr + ((*v - ym) * yr).max(0.0)).max(0.0);
+            }
         }
     }
 }

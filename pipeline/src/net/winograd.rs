@@ -195,6 +195,8 @@ pub(crate) fn slots(threads: Threads) -> usize {
 #[derive(Copy, Clone)]
 struct Ptrs {
     out: *mut f32,
+    /// The residual input added before a last ReLU (null when none).
+    skip: *const f32,
     rowstats: *mut f32,
     slots: *mut f32,
 }
@@ -205,7 +207,9 @@ unsafe impl Sync for Ptrs {}
 
 /// The convolution `out[cout][ho][wo] = conv(input) + bias` (ReLU'd with `relu`), where `input`
 /// is `[cin][h][w]`, or its instance norm + ReLU from `pre`; `stats` (when given) receives the
-/// per-channel sum and sum of squares of the output.
+/// per-channel sum and sum of squares of the output. With `skip` (`[cout][ho][wo]`, needs
+/// `relu`), the output is `ReLU(skip + ReLU(conv + bias))`: a residual block's end without
+/// normalisation, fused.
 ///
 /// # Panics
 /// If the buffers are shorter than the geometry needs or the CPU lacks AVX-512F (the caller
@@ -223,9 +227,11 @@ pub(crate) fn forward(
     scratch: &mut [f32],
     relu: bool,
     stats: Option<&mut ChannelStats>,
+    skip: Option<&[f32]>,
     threads: Threads,
 ) {
     assert!(super::fastmath::simd() >= super::fastmath::Simd::Avx512);
+    assert!(skip.is_none_or(|s| relu && s.len() >= cout * g.ho * g.wo));
     assert!(u.len() == XI * cin * cout && bias.len() == cout && cout.is_multiple_of(8));
     assert!(input.len() >= cin * g.h * g.w && out.len() >= cout * g.ho * g.wo);
     assert!(pre.is_none_or(|s| s.sum.len() >= cin && s.sumsq.len() >= cin));
@@ -234,6 +240,7 @@ pub(crate) fn forward(
     let (rowstats, slot_mem) = scratch.split_at_mut(2 * cout * g.nty);
     let ptrs = Ptrs {
         out: out.as_mut_ptr(),
+        skip: skip.map_or(std::ptr::null(), |s| s.as_ptr()),
         rowstats: rowstats.as_mut_ptr(),
         slots: slot_mem.as_mut_ptr(),
     };
@@ -644,10 +651,22 @@ mod avx512 {
                                 break;
                             }
                             let m = lane_mask(0, (wo - x0) as isize);
+                            let mut r = *r;
+                            if !ptrs.skip.is_null() {
+                                // SAFETY: `skip` has the output's shape; masked lanes are not
+                                // read.
+                                let sk = unsafe {
+                                    _mm512_maskz_loadu_ps(
+                                        m,
+                                        ptrs.skip.add((ch * ho + oy) * wo + x0),
+                                    )
+                                };
+                                r = _mm512_max_ps(_mm512_add_ps(r, sk), zero);
+                            }
                             // SAFETY: as above (masked lanes are not written).
-                            unsafe { _mm512_mask_storeu_ps(dst.add(x0), m, *r) };
+                            unsafe { _mm512_mask_storeu_ps(dst.add(x0), m, r) };
                             if stats {
-                                let mv = _mm512_maskz_mov_ps(m, *r);
+                                let mv = _mm512_maskz_mov_ps(m, r);
                                 vsum = _mm512_add_ps(vsum, mv);
                                 vsq = _mm512_fmadd_ps(mv, mv, vsq);
                             }
@@ -902,6 +921,41 @@ mod tests {
             }
         }
         eprintln!("worst Winograd error / derived bound: {worst:.3e}");
+    }
+
+    /// The fused residual end `ReLU(skip + ReLU(conv + bias))` is within the same bound of
+    /// the exact value (ReLU and the exact addition of `skip` do not enlarge the error beyond
+    /// one more rounding, covered by the bound's margin for `cin + 12` roundings).
+    #[test]
+    fn winograd_residual_end_matches_exact() {
+        if super::super::fastmath::simd() < super::super::fastmath::Simd::Avx512 {
+            eprintln!("winograd test skipped: this CPU (or SDEVO_SIMD) has no AVX-512");
+            return;
+        }
+        for (n, &(c, h, w)) in [(16, 9, 37), (32, 13, 70)].iter().enumerate() {
+            let conv = random_conv(c, c, 3, 1, 1, 90 + n as u32);
+            let x = values(c * h * w, 7 + n as u64);
+            let skip = values(c * h * w, 17 + n as u64);
+            let exact = naive(&conv, &x, h, w);
+            let b = bound(&conv, &x, h, w);
+            for threads in [Threads::Single, Threads::All] {
+                let mut scratch = vec![0.0; conv.scratch_len_if(h, w, threads, true)];
+                let mut y = vec![f32::NAN; c * h * w];
+                if !conv.forward_residual(&x, h, w, &skip, &mut y, &mut scratch, threads) {
+                    eprintln!("winograd switched off (SDEVO_WINOGRAD): residual test skipped");
+                    return;
+                }
+                for i in 0..y.len() {
+                    let want = (skip[i] as f64 + (exact[i] as f64).max(0.0)).max(0.0);
+                    let tol = b[i] + (2.0f64).powi(-24) * want.abs();
+                    assert!(
+                        (y[i] as f64 - want).abs() <= tol,
+                        "case {n} out {i}: {} vs {want} (bound {tol:e})",
+                        y[i]
+                    );
+                }
+            }
+        }
     }
 }
 
