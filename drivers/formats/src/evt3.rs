@@ -153,9 +153,9 @@ impl Kernel for Avx512 {
             _mm512_set_epi64, _mm512_set1_epi64, _mm512_storeu_si512, _pdep_u32,
         };
         // SAFETY: only called from `Evt3Decoder::run_avx512`, whose caller checked AVX-512 F,
-        // BMI2 and POPCNT. Group `g` (columns 4g..4g+4) is stored at slot `before(g)`, the
-        // number of set bits of the columns below it, so at most `4 + 4` + 4 = 12 slots from
-        // `o`: inside the 12 slots the caller gives. Lanes are (t, hi + column) pairs in
+        // BMI2 and POPCNT. Group `g` (columns 4g..4g+4) is stored, 4 slots wide, at the number
+        // of set bits of the columns below it (at most 4g), so every store ends within 12
+        // slots of `o`: inside the 12 slots the caller gives. Lanes are (t, hi + column) pairs in
         // little-endian order, a valid `Event` each (see `put`); lanes past a group's count are
         // zeros (maskz), overwritten later or past the batch's length.
         unsafe {
