@@ -72,9 +72,9 @@ unsafe fn put(slot: *mut MaybeUninit<Event>, t: i64, hi: u64) {
 }
 
 /// How the hot loop builds and writes events: [`Portable`] on any CPU, [`Avx512`] where the CPU
-/// has AVX-512 (F), BMI2 and POPCNT (checked at run time). Both give the same bytes.
+/// has AVX-512 (F), BMI2 and POPCNT (checked at run time). Both give the same events.
 trait Kernel {
-    /// The second word of an ADDR_X event without its row: `x` (bits 0..11 of `w`) and the
+    /// The second word of an ADDR_X event without its row: `x` (bits 0–10 of `w`) and the
     /// polarity bit (bit 11 of `w`) at bit 32.
     fn addr_x(w: u32) -> u64;
 
@@ -305,9 +305,11 @@ impl Evt3Decoder {
     /// ADDR_X event is written into the next free slot for both, the output pointer moves on
     /// only for an ADDR_X in a CD row inside the sensor (`x < x_lim`: the row's limit is the
     /// sensor width for such a row, 0 otherwise), and the row state takes the ADDR_Y's values
-    /// by selects. A `match` (a jump per word) before measured the same per word on the EVK4
-    /// file, whose ADDR_Y, ADDR_X, TIME_LOW pattern repeats, and 1.5–1.7 times slower on the
-    /// EVK3 file, whose ADDR_X runs of any length end in a mispredicted jump each. The other
+    /// by selects. Against the `match` of every word before (BENCHMARKS, formats, run 7): 1.5–2
+    /// times as fast on the EVK3 file, whose ADDR_X runs of any length each ended in a
+    /// mispredicted jump; on the EVK4 file, which alternates ADDR_Y and ADDR_X one to one
+    /// (predictably), as fast with the AVX-512 kernel, up to 10 % slower on the portable path
+    /// (about 33 instructions for either word, against 23 and 30 with the jump). The other
     /// words go through a `match`; vector words write their events through the kernel. No
     /// slot write is bounds-checked: each word emits at most 12 events and `spare` has 12
     /// slots per word. A fully branch-free loop (all types selected by masks) needed about
