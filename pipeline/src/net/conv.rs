@@ -29,8 +29,11 @@ pub struct Conv2d {
     /// For the direct kernel: weights as `[cin·k·k][lanes]` (`lanes` = `cout` rounded up to
     /// 1, 2, 4 or 8; extra lanes zero). Empty for convolutions that run as GEMMs.
     packed: Vec<f32>,
-    /// For the AVX-512 kernel ([`Conv2d::is_wide`]): weights as `[cout/8][cin·k·k][8]`.
+    /// For the AVX-512 kernel ([`Conv2d::is_wide`]): weights as `[cout/8][taps][8]`.
     packed8: Vec<f32>,
+    /// The AVX-512 kernel's taps `(c, ky, kx)`: those whose weights are not zero for every
+    /// output channel (all of them, except the zero padding of a space-to-depth kernel).
+    taps: Vec<(u32, u32, u32)>,
     /// For the Winograd path ([`Conv2d::is_winograd`]): transformed weights `[36][cout/8][cin][8]`.
     pub(crate) wino: Vec<f32>,
     /// For stride-2 convolutions with large kernels ([`Conv2d::is_s2d`]): the same convolution
@@ -96,6 +99,7 @@ impl Conv2d {
             bias,
             packed: Vec::new(),
             packed8: Vec::new(),
+            taps: Vec::new(),
             wino: Vec::new(),
             s2d: None,
         };
@@ -110,12 +114,20 @@ impl Conv2d {
         }
         if c.is_wide() {
             let kk = cin * k * k;
-            c.packed8 = vec![0.0; cout * kk];
+            let live: Vec<usize> = (0..kk)
+                .filter(|&t| (0..cout).any(|o| c.weight[o * kk + t] != 0.0))
+                .collect();
+            let nt = live.len();
+            c.packed8 = vec![0.0; cout * nt];
             for o in 0..cout {
-                for t in 0..kk {
-                    c.packed8[((o / 8) * kk + t) * 8 + o % 8] = c.weight[o * kk + t];
+                for (i, &t) in live.iter().enumerate() {
+                    c.packed8[((o / 8) * nt + i) * 8 + o % 8] = c.weight[o * kk + t];
                 }
             }
+            c.taps = live
+                .iter()
+                .map(|&t| ((t / (k * k)) as u32, ((t / k) % k) as u32, (t % k) as u32))
+                .collect();
         }
         if c.is_winograd() {
             c.wino = winograd::transform_weights(&c.weight, cout, cin);
@@ -209,14 +221,18 @@ impl Conv2d {
 
     /// Multiplies the kernels execute for an `h × w` input on this CPU, with the Winograd
     /// switch as it is: Winograd layers count 36·cin·cout per 4×4 tile (the tiles of a row
-    /// rounded up to 16), space-to-depth layers their zero-padded phase kernels; the others
+    /// rounded up to 16), space-to-depth layers the non-zero taps of their phase kernels; the others
     /// [`Conv2d::macs`]. Transforms are not counted.
     pub fn executed_macs(&self, h: usize, w: usize) -> u64 {
         if let Some(g) = self.winograd_geom_if(h, w, winograd::winograd_enabled()) {
             return (g.tiles() * 36 * self.cin * self.cout) as u64;
         }
         if let (Some((hq, wq)), Some(inner)) = (self.s2d_geom(h, w), &self.s2d) {
-            return inner.macs(hq, wq);
+            return inner.executed_macs(hq, wq);
+        }
+        if self.runs_wide(h, w) {
+            let (ho, wo) = self.out_size(h, w).unwrap_or((0, 0));
+            return (ho * wo * self.cout * self.taps.len()) as u64;
         }
         self.macs(h, w)
     }
@@ -940,8 +956,7 @@ mod wide {
         relu: bool,
     ) {
         use std::arch::x86_64::*;
-        let (k, cin) = (conv.k, conv.cin);
-        let kk = cin * k * k;
+        let kk = conv.taps.len();
         let inp = padded.as_ptr();
         let zero = _mm512_setzero_ps();
         // Rows outermost: the `cin·k` input rows of one output row (≤ ~130 KB) stay in L2
@@ -959,28 +974,19 @@ mod wide {
                     let keep_a: __mmask16 = if dup >= 16 { 0 } else { !0u16 << dup };
                     let keep_b: __mmask16 = if dup <= 16 { !0 } else { !0u16 << (dup - 16) };
                     let mut acc = [[zero; 2]; 8];
-                    let mut t = 0;
-                    for c in 0..cin {
-                        for ky in 0..k {
-                            // SAFETY: row c·hp + oy + ky < cin·hp; columns x0 .. x0 + 32 + k − 1
-                            // ≤ wo + k − 1 ≤ wp (caller's contract).
-                            let row = unsafe { inp.add((c * hp + oy + ky) * wp + x0) };
-                            for kx in 0..k {
-                                // SAFETY: as above.
-                                let (a, b) = unsafe {
-                                    (
-                                        _mm512_loadu_ps(row.add(kx)),
-                                        _mm512_loadu_ps(row.add(kx + 16)),
-                                    )
-                                };
-                                for (o, ac) in acc.iter_mut().enumerate() {
-                                    // SAFETY: t < kk, o < 8: inside this pass's packed weights.
-                                    let wv = _mm512_set1_ps(unsafe { *wts.add(t * 8 + o) });
-                                    ac[0] = _mm512_fmadd_ps(a, wv, ac[0]);
-                                    ac[1] = _mm512_fmadd_ps(b, wv, ac[1]);
-                                }
-                                t += 1;
-                            }
+                    for (t, &(c, ky, kx)) in conv.taps.iter().enumerate() {
+                        let (c, ky, kx) = (c as usize, ky as usize, kx as usize);
+                        // SAFETY: row c·hp + oy + ky < cin·hp; columns x0 + kx .. x0 + kx + 32
+                        // ≤ wo + k − 1 ≤ wp (caller's contract).
+                        let (a, b) = unsafe {
+                            let px = inp.add((c * hp + oy + ky) * wp + x0 + kx);
+                            (_mm512_loadu_ps(px), _mm512_loadu_ps(px.add(16)))
+                        };
+                        for (o, ac) in acc.iter_mut().enumerate() {
+                            // SAFETY: t < taps, o < 8: inside this pass's packed weights.
+                            let wv = _mm512_set1_ps(unsafe { *wts.add(t * 8 + o) });
+                            ac[0] = _mm512_fmadd_ps(a, wv, ac[0]);
+                            ac[1] = _mm512_fmadd_ps(b, wv, ac[1]);
                         }
                     }
                     for (o, ac) in acc.iter().enumerate() {
