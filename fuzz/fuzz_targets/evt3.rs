@@ -1,7 +1,8 @@
 //! EVT 3.0: any bytes, cut anywhere, into small batches; a 1280 × 720 sensor, or (odd first
 //! byte) 0 × 0, which accepts any coordinate (vector bases up to 2^16, the widest columns).
-//! The default decoder (the AVX-512 kernel where the CPU has it) and the portable path must
-//! give the same events, triggers and error count.
+//! The default decoder (the AVX-512 kernel where the CPU has it), the one without AVX-512 (the
+//! AVX2 kernel where the CPU has it) and the portable path must give the same events, triggers
+//! and error count.
 #![no_main]
 use events::{CameraId, Event, EventBatch, TriggerEvent};
 use formats::{Decoder, evt3::Evt3Decoder};
@@ -34,7 +35,9 @@ libfuzzer_sys::fuzz_target!(|data: &[u8]| {
         return;
     };
     let (w, h) = if split & 1 == 0 { (1280, 720) } else { (0, 0) };
-    let simd = decode(Evt3Decoder::new(w, h), split, rest);
     let portable = decode(Evt3Decoder::new(w, h).portable(), split, rest);
-    assert_eq!(simd, portable, "SIMD kernel and portable path differ");
+    let avx512 = decode(Evt3Decoder::new(w, h), split, rest);
+    assert_eq!(avx512, portable, "AVX-512 kernel and portable path differ");
+    let avx2 = decode(Evt3Decoder::new(w, h).without_avx512(), split, rest);
+    assert_eq!(avx2, portable, "AVX2 kernel and portable path differ");
 });

@@ -47,12 +47,8 @@ const PIECE: usize = 4 << 10;
 /// batch / vector). Times are thread CPU time.
 fn evt3_beside_peers(c: &mut Criterion, group: String, data: &[u8], batch: &mut EventBatch) {
     let (w, h) = (1280, 720);
-    let path = if Evt3Decoder::new(w, h).uses_simd() {
-        "AVX-512 kernel"
-    } else {
-        "portable path"
-    };
-    eprintln!("{group}: sdevo decodes EVT 3.0 on its {path} (this CPU)");
+    let kernel = Evt3Decoder::new(w, h).kernel_name();
+    eprintln!("{group}: sdevo decodes EVT 3.0 with its {kernel} kernel (this CPU)");
     let n = ours(Evt3Decoder::new(w, h), data, batch);
     let (mut cd, mut trig) = (Vec::with_capacity(n), Vec::new());
     evt3_peer::Evt3Decoder::new()

@@ -71,8 +71,9 @@ unsafe fn put(slot: *mut MaybeUninit<Event>, t: i64, hi: u64) {
     }
 }
 
-/// How the hot loop builds and writes events: [`Portable`] on any CPU, [`Avx512`] where the CPU
-/// has AVX-512 (F), BMI2 and POPCNT (checked at run time). Both give the same events.
+/// How the hot loop builds and writes events: [`Avx512`] where the CPU has AVX-512 (F), BMI2
+/// and POPCNT, else [`Avx2`] where it has AVX2 (both checked at run time), else [`Portable`].
+/// All give the same events.
 trait Kernel {
     /// The second word of an ADDR_X event without its row: `x` (bits 0–10 of `w`) and the
     /// polarity bit (bit 11 of `w`) at bit 32.
@@ -194,6 +195,85 @@ fn dropped(errors: u64, y_hi: u64) -> u64 {
     errors + (y_hi != EM_ROW) as u64
 }
 
+/// The AVX2 kernel: ADDR_X as on the portable path (no `pdep`: it is slow on the AMD CPUs
+/// before Zen 3, which have AVX2), a vector word as three groups of 4 columns, each written
+/// with two 32-byte stores (2 events each) whose lanes a 16-entry table of column offsets packs
+/// to the group's set columns; 6 stores per word instead of 12.
+#[cfg(target_arch = "x86_64")]
+struct Avx2;
+
+/// For each 4-bit group mask, the 64-bit lanes added to `(t, hi, t, hi, ...)`: 0 for `t`, the
+/// column of the `j`-th set bit for the second word of event `j` (0 past the count).
+#[cfg(target_arch = "x86_64")]
+static GROUP_OFFSETS: [[i64; 8]; 16] = {
+    let mut table = [[0i64; 8]; 16];
+    let mut m = 0;
+    while m < 16 {
+        let (mut j, mut bit) = (0, 0);
+        while bit < 4 {
+            if m >> bit & 1 != 0 {
+                table[m][2 * j + 1] = bit as i64;
+                j += 1;
+            }
+            bit += 1;
+        }
+        m += 1;
+    }
+    table
+};
+
+#[cfg(target_arch = "x86_64")]
+impl Kernel for Avx2 {
+    #[inline(always)]
+    fn addr_x(w: u32) -> u64 {
+        Portable::addr_x(w)
+    }
+
+    #[inline(always)]
+    unsafe fn expand(o: *mut MaybeUninit<Event>, t: i64, hi: u64, mask: u32) -> usize {
+        use std::arch::x86_64::{
+            __m256i, _mm256_add_epi64, _mm256_loadu_si256, _mm256_set_epi64x, _mm256_storeu_si256,
+        };
+        // SAFETY: only called from `Evt3Decoder::run_avx2`, whose caller checked AVX2. Group
+        // `g` is stored, 4 slots wide, at the number of set bits of the columns below it (at
+        // most 4g), so every store ends within 12 slots of `o`: inside the 12 slots the caller
+        // gives. `GROUP_OFFSETS[m]` is 64 bytes, two unaligned loads. Lanes are (t, hi +
+        // column) pairs in little-endian order, a valid `Event` each (see `put`); lanes past a
+        // group's count are overwritten later or lie past the batch's length.
+        unsafe {
+            let ev = _mm256_set_epi64x(hi as i64, t, hi as i64, t);
+            let mut k = 0usize;
+            for g in 0..3u32 {
+                let m = ((mask >> (4 * g)) & 0xF) as usize;
+                let c = 4 * g as i64;
+                let base = _mm256_add_epi64(ev, _mm256_set_epi64x(c, 0, c, 0));
+                let off = GROUP_OFFSETS[m].as_ptr().cast::<__m256i>();
+                let q = o.add(k).cast::<__m256i>();
+                _mm256_storeu_si256(q, _mm256_add_epi64(base, _mm256_loadu_si256(off)));
+                _mm256_storeu_si256(
+                    q.add(1),
+                    _mm256_add_epi64(base, _mm256_loadu_si256(off.add(1))),
+                );
+                // The set bits of the 4-bit `m`, one nibble per value.
+                k += ((0x4332_3221_3221_2110u64 >> (4 * m)) & 0xF) as usize;
+            }
+            k
+        }
+    }
+}
+
+/// Whether this CPU runs the [`Avx2`] kernel (when it lacks AVX-512).
+fn avx2_available() -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        std::arch::is_x86_feature_detected!("avx2")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        false
+    }
+}
+
 /// Whether this CPU runs the [`Avx512`] kernel.
 fn simd_available() -> bool {
     #[cfg(target_arch = "x86_64")]
@@ -228,6 +308,8 @@ pub struct Evt3Decoder {
     started: bool,
     /// The [`Avx512`] kernel (the CPU has it and it was not switched off).
     simd: bool,
+    /// The [`Avx2`] kernel, when `simd` is off (the CPU has it and it was not switched off).
+    avx2: bool,
 }
 
 impl Evt3Decoder {
@@ -248,12 +330,20 @@ impl Evt3Decoder {
             errors: 0,
             started: false,
             simd: simd_available(),
+            avx2: avx2_available(),
         }
     }
 
-    /// The same decoder on the portable path only (no AVX-512 kernel, whatever the CPU): the
-    /// events are the same; tests and the fuzz target compare the two.
+    /// The same decoder on the portable path only (no AVX-512 or AVX2 kernel, whatever the
+    /// CPU): the events are the same; tests and the fuzz target compare the paths.
     pub fn portable(mut self) -> Evt3Decoder {
+        (self.simd, self.avx2) = (false, false);
+        self
+    }
+
+    /// The same decoder without the AVX-512 kernel: the AVX2 kernel where the CPU has AVX2,
+    /// else the portable path (what a CPU without AVX-512 runs); the events are the same.
+    pub fn without_avx512(mut self) -> Evt3Decoder {
         self.simd = false;
         self
     }
@@ -261,6 +351,15 @@ impl Evt3Decoder {
     /// Whether this decoder runs the AVX-512 kernel (x86-64 with AVX-512 F, BMI2 and POPCNT).
     pub fn uses_simd(&self) -> bool {
         self.simd
+    }
+
+    /// The kernel this decoder runs: `"AVX-512"`, `"AVX2"` or `"portable"`.
+    pub fn kernel_name(&self) -> &'static str {
+        match (self.simd, self.avx2) {
+            (true, _) => "AVX-512",
+            (false, true) => "AVX2",
+            (false, false) => "portable",
+        }
     }
 
     /// The current decoded time in µs, once a TIME_HIGH was seen.
@@ -287,7 +386,23 @@ impl Evt3Decoder {
             unsafe { self.run_avx512(words, out) };
             return;
         }
+        #[cfg(target_arch = "x86_64")]
+        if self.avx2 {
+            // SAFETY: `avx2` is only true when `avx2_available` found the feature.
+            unsafe { self.run_avx2(words, out) };
+            return;
+        }
         self.run_with::<Portable>(words, out);
+    }
+
+    /// [`Evt3Decoder::run_with`] compiled with the [`Avx2`] kernel's feature.
+    ///
+    /// # Safety
+    /// The CPU must have AVX2.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn run_avx2(&mut self, words: &[[u8; 2]], out: &mut EventBatch) {
+        self.run_with::<Avx2>(words, out);
     }
 
     /// [`Evt3Decoder::run_with`] compiled with the [`Avx512`] kernel's features.
@@ -963,23 +1078,42 @@ mod tests {
     }
 
     #[test]
-    fn the_simd_kernel_is_used_where_the_cpu_has_it() {
+    fn the_simd_kernels_are_used_where_the_cpu_has_them() {
         let d = Evt3Decoder::new(640, 480);
         assert_eq!(d.uses_simd(), simd_available());
-        assert!(!d.portable().uses_simd());
-        if !simd_available() {
+        let want = match (simd_available(), avx2_available()) {
+            (true, _) => "AVX-512",
+            (false, true) => "AVX2",
+            (false, false) => "portable",
+        };
+        assert_eq!(d.kernel_name(), want);
+        let no512 = d.clone().without_avx512();
+        assert!(!no512.uses_simd());
+        let want = if avx2_available() { "AVX2" } else { "portable" };
+        assert_eq!(no512.kernel_name(), want);
+        assert_eq!(d.portable().kernel_name(), "portable");
+        if !simd_available() || !avx2_available() {
             eprintln!(
-                "this CPU lacks AVX-512 F/BMI2/POPCNT: the SIMD kernel is not exercised here, \
-                 the properties below check the portable path only"
+                "this CPU lacks AVX-512 F/BMI2/POPCNT or AVX2: those kernels are not exercised \
+                 here (AVX-512: {}, AVX2: {}); the properties below check the others",
+                simd_available(),
+                avx2_available()
             );
         }
+    }
+
+    /// The decoders whose events must agree: the default (the AVX-512 kernel where the CPU has
+    /// it), without AVX-512 (the AVX2 kernel where the CPU has it), and the portable path.
+    fn every_path(w: u16, h: u16) -> [Evt3Decoder; 3] {
+        let d = Evt3Decoder::new(w, h);
+        [d.clone(), d.clone().without_avx512(), d.portable()]
     }
 
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig { cases: 256, ..Default::default() })]
         /// Any words, any chunking, any batch size: the same events, triggers and error count as
-        /// the reference, on the default path (the SIMD kernel where the CPU has it) and on the
-        /// portable one. Word types are drawn evenly so that vectors, EM rows, wraps and
+        /// the reference, on every path (AVX-512 and AVX2 kernels where the CPU has them, the
+        /// portable one). Word types are drawn evenly so that vectors, EM rows, wraps and
         /// out-of-sensor coordinates all occur.
         #[test]
         fn equals_the_reference_decoder(
@@ -991,18 +1125,18 @@ mod tests {
             let (w, h) = DIMS[dims];
             let want = reference(&words, limit(w), limit(h));
             let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
-            for d in [Evt3Decoder::new(w, h), Evt3Decoder::new(w, h).portable()] {
-                let simd = d.uses_simd();
+            for d in every_path(w, h) {
+                let kernel = d.kernel_name();
                 let got = decode_pieces(d, &bytes, chunk, cap);
-                proptest::prop_assert_eq!(&got, &want, "simd kernel: {}", simd);
+                proptest::prop_assert_eq!(&got, &want, "kernel: {}", kernel);
             }
         }
 
         /// Streams dense in vector words (runs of VECT_12 and VECT_8 with random masks after
         /// VECT_BASE_X, bases near and past the sensor's edge, EM rows, time steps, triggers),
         /// cut at random byte offsets (inside words and between the words of one vector run)
-        /// into small batches: the SIMD kernel gives exactly the portable path's events,
-        /// triggers and error count, and both equal the reference decoder.
+        /// into small batches: the SIMD kernels give exactly the portable path's events,
+        /// triggers and error count, and all equal the reference decoder.
         #[test]
         fn simd_and_portable_paths_give_the_same_events(
             raw in proptest::collection::vec(proptest::prelude::any::<u16>(), 1..4000),
@@ -1021,9 +1155,12 @@ mod tests {
             let (w, h) = DIMS[dims];
             let want = reference(&words, limit(w), limit(h));
             let bytes: Vec<u8> = words.iter().flat_map(|w| w.to_le_bytes()).collect();
-            let simd = decode_pieces(Evt3Decoder::new(w, h), &bytes, chunk, cap);
-            let portable = decode_pieces(Evt3Decoder::new(w, h).portable(), &bytes, chunk, cap);
-            proptest::prop_assert_eq!(&simd, &portable);
+            let [d512, d2, dp] = every_path(w, h);
+            let portable = decode_pieces(dp, &bytes, chunk, cap);
+            let avx512 = decode_pieces(d512, &bytes, chunk, cap);
+            let avx2 = decode_pieces(d2, &bytes, chunk, cap);
+            proptest::prop_assert_eq!(&avx512, &portable, "AVX-512 kernel");
+            proptest::prop_assert_eq!(&avx2, &portable, "AVX2 kernel");
             proptest::prop_assert_eq!(&portable, &want);
         }
     }
