@@ -1,5 +1,13 @@
-//! 2-D convolution as cache-blocked im2col + faer GEMM, with the bias, ReLU and instance-norm
-//! statistics fused into the pass that follows each GEMM tile (while the tile is still in cache).
+//! 2-D convolution, with the bias, ReLU and instance-norm statistics fused into the pass that
+//! writes each output tile (while it is still in cache). Paths, picked per layer and CPU:
+//!
+//! - AVX-512, stride-1 3×3 with ≥ 16 output and ≥ 8 input channels: Winograd F(4×4, 3×3)
+//!   (`winograd.rs`; off with `SDEVO_WINOGRAD=0` or [`super::set_winograd`]);
+//! - AVX-512, other stride-1 convolutions and strided 1×1 ones with ≥ 16 output channels: a
+//!   direct register-blocked kernel over the zero-padded input (`wide`); stride-2 convolutions
+//!   with k ≥ 3 run on it as stride-1 ones over the input's 2×2 phases (space to depth);
+//! - ≤ 8 output channels without padding: direct row loops (`direct`, AVX2 or portable);
+//! - everything else (and every CPU without AVX-512): cache-blocked im2col + faer GEMM.
 //!
 //! Layout everywhere: planar `[channel][row][col]` f32, batch 1.
 
