@@ -967,20 +967,32 @@ mod wide {
         let kk = conv.taps.len();
         let inp = padded.as_ptr();
         let zero = _mm512_setzero_ps();
-        // Rows outermost: the `cin·k` input rows of one output row (≤ ~130 KB) stay in L2
-        // while all channel passes read them.
+        // Rows outermost: the `cin·k` input rows of one output row (≤ ~170 KB) stay in L2; within
+        // a row, strips outside the channel passes, so the ≤ ~35 KB of input columns one strip
+        // reads stay in L1 while all passes read them (passes outside strips re-read them from
+        // L2 for every pass, which bound the space-to-depth 3×3/2 layer: 256 input row segments
+        // for 288 taps).
         for oy in y0..y1 {
-            for pass in 0..conv.cout / 8 {
-                let wts = conv.packed8[pass * kk * 8..(pass + 1) * kk * 8].as_ptr();
-                let bias = &conv.bias[pass * 8..pass * 8 + 8];
-                let (mut rsum, mut rsq) = ([0.0f32; 8], [0.0f32; 8]);
-                let mut x0 = 0;
-                while x0 < wo {
-                    // A shifted last strip repeats `dup` pixels; the stats must not count them.
-                    let dup = x0 - x0.min(wo - 32);
-                    x0 -= dup;
-                    let keep_a: __mmask16 = if dup >= 16 { 0 } else { !0u16 << dup };
-                    let keep_b: __mmask16 = if dup <= 16 { !0 } else { !0u16 << (dup - 16) };
+            if let Some(st) = rowstats {
+                for ch in 0..conv.cout {
+                    // SAFETY: `rowstats` holds [2][cout][ho]; (ch, oy) is written by this call
+                    // only (row ranges are disjoint).
+                    unsafe {
+                        *st.0.add(ch * ho + oy) = 0.0;
+                        *st.0.add((conv.cout + ch) * ho + oy) = 0.0;
+                    }
+                }
+            }
+            let mut x0 = 0;
+            while x0 < wo {
+                // A shifted last strip repeats `dup` pixels; the stats must not count them.
+                let dup = x0 - x0.min(wo - 32);
+                x0 -= dup;
+                let keep_a: __mmask16 = if dup >= 16 { 0 } else { !0u16 << dup };
+                let keep_b: __mmask16 = if dup <= 16 { !0 } else { !0u16 << (dup - 16) };
+                for pass in 0..conv.cout / 8 {
+                    let wts = conv.packed8[pass * kk * 8..(pass + 1) * kk * 8].as_ptr();
+                    let bias = &conv.bias[pass * 8..pass * 8 + 8];
                     let mut acc = [[zero; 2]; 8];
                     for (t, &(c, ky, kx)) in conv.taps.iter().enumerate() {
                         let (c, ky, kx) = (c as usize, ky as usize, kx as usize);
@@ -1004,17 +1016,20 @@ mod wide {
                             a = _mm512_max_ps(a, zero);
                             b = _mm512_max_ps(b, zero);
                         }
-                        if rowstats.is_some() {
+                        if let Some(st) = rowstats {
                             let (ma, mb) = (
                                 _mm512_maskz_mov_ps(keep_a, a),
                                 _mm512_maskz_mov_ps(keep_b, b),
                             );
-                            rsum[o] += _mm512_reduce_add_ps(_mm512_add_ps(ma, mb));
-                            rsq[o] += _mm512_reduce_add_ps(_mm512_fmadd_ps(
-                                ma,
-                                ma,
-                                _mm512_mul_ps(mb, mb),
-                            ));
+                            let ch = pass * 8 + o;
+                            // SAFETY: as for the zeroing above.
+                            unsafe {
+                                *st.0.add(ch * ho + oy) +=
+                                    _mm512_reduce_add_ps(_mm512_add_ps(ma, mb));
+                                *st.0.add((conv.cout + ch) * ho + oy) += _mm512_reduce_add_ps(
+                                    _mm512_fmadd_ps(ma, ma, _mm512_mul_ps(mb, mb)),
+                                );
+                            }
                         }
                         // SAFETY: channel pass·8 + o < cout, row oy < ho, pixels x0 .. x0 + 32 ≤ wo.
                         unsafe {
@@ -1023,19 +1038,8 @@ mod wide {
                             _mm512_storeu_ps(dst.add(16), b);
                         }
                     }
-                    x0 += 32;
                 }
-                if let Some(st) = rowstats {
-                    for o in 0..8 {
-                        let ch = pass * 8 + o;
-                        // SAFETY: `rowstats` holds [2][cout][ho]; (ch, oy) is written by this
-                        // call only (row ranges are disjoint).
-                        unsafe {
-                            *st.0.add(ch * ho + oy) = rsum[o];
-                            *st.0.add((conv.cout + ch) * ho + oy) = rsq[o];
-                        }
-                    }
-                }
+                x0 += 32;
             }
         }
     }
