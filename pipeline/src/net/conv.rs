@@ -967,101 +967,73 @@ mod wide {
         let kk = conv.taps.len();
         let inp = padded.as_ptr();
         let zero = _mm512_setzero_ps();
-        // One 8-channel × 32-pixel tile at strip `x0` of row `oy`: conv + bias (+ ReLU) into
-        // `out`, its row stats added to `rowstats` (zeroed per row below).
-        let tile = |oy: usize, x0: usize, pass: usize, keep: (__mmask16, __mmask16)| {
-            let wts = conv.packed8[pass * kk * 8..(pass + 1) * kk * 8].as_ptr();
-            let bias = &conv.bias[pass * 8..pass * 8 + 8];
-            let mut acc = [[zero; 2]; 8];
-            for (t, &(c, ky, kx)) in conv.taps.iter().enumerate() {
-                let (c, ky, kx) = (c as usize, ky as usize, kx as usize);
-                // SAFETY: row c·hp + oy + ky < cin·hp; columns x0 + kx .. x0 + kx + 32
-                // ≤ wo + k − 1 ≤ wp (caller's contract).
-                let (a, b) = unsafe {
-                    let px = inp.add((c * hp + oy + ky) * wp + x0 + kx);
-                    (_mm512_loadu_ps(px), _mm512_loadu_ps(px.add(16)))
-                };
-                for (o, ac) in acc.iter_mut().enumerate() {
-                    // SAFETY: t < taps, o < 8: inside this pass's packed weights.
-                    let wv = _mm512_set1_ps(unsafe { *wts.add(t * 8 + o) });
-                    ac[0] = _mm512_fmadd_ps(a, wv, ac[0]);
-                    ac[1] = _mm512_fmadd_ps(b, wv, ac[1]);
-                }
-            }
-            for (o, ac) in acc.iter().enumerate() {
-                let bv = _mm512_set1_ps(bias[o]);
-                let (mut a, mut b) = (_mm512_add_ps(ac[0], bv), _mm512_add_ps(ac[1], bv));
-                if relu {
-                    a = _mm512_max_ps(a, zero);
-                    b = _mm512_max_ps(b, zero);
+        // Rows outermost: the `cin·k` input rows of one output row (≤ ~130 KB) stay in L2
+        // while all channel passes read them.
+        for oy in y0..y1 {
+            for pass in 0..conv.cout / 8 {
+                let wts = conv.packed8[pass * kk * 8..(pass + 1) * kk * 8].as_ptr();
+                let bias = &conv.bias[pass * 8..pass * 8 + 8];
+                let (mut rsum, mut rsq) = ([0.0f32; 8], [0.0f32; 8]);
+                let mut x0 = 0;
+                while x0 < wo {
+                    // A shifted last strip repeats `dup` pixels; the stats must not count them.
+                    let dup = x0 - x0.min(wo - 32);
+                    x0 -= dup;
+                    let keep_a: __mmask16 = if dup >= 16 { 0 } else { !0u16 << dup };
+                    let keep_b: __mmask16 = if dup <= 16 { !0 } else { !0u16 << (dup - 16) };
+                    let mut acc = [[zero; 2]; 8];
+                    for (t, &(c, ky, kx)) in conv.taps.iter().enumerate() {
+                        let (c, ky, kx) = (c as usize, ky as usize, kx as usize);
+                        // SAFETY: row c·hp + oy + ky < cin·hp; columns x0 + kx .. x0 + kx + 32
+                        // ≤ wo + k − 1 ≤ wp (caller's contract).
+                        let (a, b) = unsafe {
+                            let px = inp.add((c * hp + oy + ky) * wp + x0 + kx);
+                            (_mm512_loadu_ps(px), _mm512_loadu_ps(px.add(16)))
+                        };
+                        for (o, ac) in acc.iter_mut().enumerate() {
+                            // SAFETY: t < taps, o < 8: inside this pass's packed weights.
+                            let wv = _mm512_set1_ps(unsafe { *wts.add(t * 8 + o) });
+                            ac[0] = _mm512_fmadd_ps(a, wv, ac[0]);
+                            ac[1] = _mm512_fmadd_ps(b, wv, ac[1]);
+                        }
+                    }
+                    for (o, ac) in acc.iter().enumerate() {
+                        let bv = _mm512_set1_ps(bias[o]);
+                        let (mut a, mut b) = (_mm512_add_ps(ac[0], bv), _mm512_add_ps(ac[1], bv));
+                        if relu {
+                            a = _mm512_max_ps(a, zero);
+                            b = _mm512_max_ps(b, zero);
+                        }
+                        if rowstats.is_some() {
+                            let (ma, mb) = (
+                                _mm512_maskz_mov_ps(keep_a, a),
+                                _mm512_maskz_mov_ps(keep_b, b),
+                            );
+                            rsum[o] += _mm512_reduce_add_ps(_mm512_add_ps(ma, mb));
+                            rsq[o] += _mm512_reduce_add_ps(_mm512_fmadd_ps(
+                                ma,
+                                ma,
+                                _mm512_mul_ps(mb, mb),
+                            ));
+                        }
+                        // SAFETY: channel pass·8 + o < cout, row oy < ho, pixels x0 .. x0 + 32 ≤ wo.
+                        unsafe {
+                            let dst = out.0.add(((pass * 8 + o) * ho + oy) * wo + x0);
+                            _mm512_storeu_ps(dst, a);
+                            _mm512_storeu_ps(dst.add(16), b);
+                        }
+                    }
+                    x0 += 32;
                 }
                 if let Some(st) = rowstats {
-                    let (ma, mb) = (
-                        _mm512_maskz_mov_ps(keep.0, a),
-                        _mm512_maskz_mov_ps(keep.1, b),
-                    );
-                    let ch = pass * 8 + o;
-                    // SAFETY: `rowstats` holds [2][cout][ho]; (ch, oy) is written by this call
-                    // only (row ranges are disjoint).
-                    unsafe {
-                        *st.0.add(ch * ho + oy) += _mm512_reduce_add_ps(_mm512_add_ps(ma, mb));
-                        *st.0.add((conv.cout + ch) * ho + oy) +=
-                            _mm512_reduce_add_ps(_mm512_fmadd_ps(ma, ma, _mm512_mul_ps(mb, mb)));
-                    }
-                }
-                // SAFETY: channel pass·8 + o < cout, row oy < ho, pixels x0 .. x0 + 32 ≤ wo.
-                unsafe {
-                    let dst = out.0.add(((pass * 8 + o) * ho + oy) * wo + x0);
-                    _mm512_storeu_ps(dst, a);
-                    _mm512_storeu_ps(dst.add(16), b);
-                }
-            }
-        };
-        // Strips of 32 pixels; a shifted last strip repeats `dup` pixels, which the stats must
-        // not count.
-        let strips = || {
-            (0..wo.div_ceil(32)).map(move |i| {
-                let x0 = (32 * i).min(wo - 32);
-                let dup = 32 * i - x0;
-                let keep_a: __mmask16 = if dup >= 16 { 0 } else { !0u16 << dup };
-                let keep_b: __mmask16 = if dup <= 16 { !0 } else { !0u16 << (dup - 16) };
-                (x0, (keep_a, keep_b))
-            })
-        };
-        // Distinct input rows (c, ky) of the taps, which run in (c, ky, kx) order.
-        let rows = 1 + conv
-            .taps
-            .windows(2)
-            .filter(|p| (p[0].0, p[0].1) != (p[1].0, p[1].1))
-            .count();
-        let passes = conv.cout / 8;
-        for oy in y0..y1 {
-            if let Some(st) = rowstats {
-                for ch in 0..conv.cout {
-                    // SAFETY: as in `tile`.
-                    unsafe {
-                        *st.0.add(ch * ho + oy) = 0.0;
-                        *st.0.add((conv.cout + ch) * ho + oy) = 0.0;
-                    }
-                }
-            }
-            // Rows outermost: the `cin·k` input rows of one output row (≤ ~170 KB) stay in L2.
-            // Within a row, the channel passes outside the strips keep one pass's weights in L1
-            // over the strips, except for kernels with fewer than 2 taps per input row (the
-            // space-to-depth 3×3/2 layer: 288 taps on 192 rows; the 1×1s), where the strips go
-            // outside so that the columns one strip reads are reused by all passes from L1
-            // (`encoder_layer_timing`, best of 6 alternating runs on the loaded VM: 3×3/2 layer
-            // ~12 % faster; strips outside were 3–16 % slower on the other kernels).
-            if kk < 2 * rows {
-                for (x0, keep) in strips() {
-                    for pass in 0..passes {
-                        tile(oy, x0, pass, keep);
-                    }
-                }
-            } else {
-                for pass in 0..passes {
-                    for (x0, keep) in strips() {
-                        tile(oy, x0, pass, keep);
+                    for o in 0..8 {
+                        let ch = pass * 8 + o;
+                        // SAFETY: `rowstats` holds [2][cout][ho]; (ch, oy) is written by this
+                        // call only (row ranges are disjoint).
+                        unsafe {
+                            *st.0.add(ch * ho + oy) = rsum[o];
+                            *st.0.add((conv.cout + ch) * ho + oy) = rsq[o];
+                        }
                     }
                 }
             }
@@ -1206,8 +1178,7 @@ pub(crate) mod tests {
             (16, 5, 7, 2, 3, 20, 66),
             (16, 3, 5, 2, 2, 15, 70),
             (32, 16, 3, 2, 1, 13, 70),
-            // AVX-512 kernel with strips outside the passes (< 2 taps per input row): 1×1s,
-            // stride 1 and 2, with a shifted last strip.
+            // The AVX-512 kernel on 1×1s, stride 1 and 2, with a shifted last strip.
             (32, 16, 1, 1, 0, 9, 45),
             (16, 8, 1, 2, 0, 10, 90),
             (6, 4, 3, 1, 1, 17, 30),
