@@ -540,7 +540,7 @@ fn halved_baseline_fails() {
 /// three sequences, with the `sim` preset the binary uses on simulated rigs. A study, not a
 /// check: `cargo test --release --test tracker_oracle -- --ignored --nocapture`.
 #[test]
-#[ignore]
+#[ignore = "a study that prints a table (two minutes); run by hand with --ignored --nocapture"]
 fn study_tracker_tolerance_to_front_end_errors() {
     let cases: &[(&str, Errors)] = &[
         ("exact", EXACT),
