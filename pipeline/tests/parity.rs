@@ -214,15 +214,7 @@ fn corr_inputs(t: &BTreeMap<String, Tensor>) -> (Vec<f32>, [CorrPyramid; 2], Vec
     p0.build(&t["fmap"].data);
     let mut p1 = CorrPyramid::new(c, h, w);
     p1.build(&t["fmap2"].data);
-    let edges = t["kk"]
-        .data
-        .iter()
-        .zip(&t["jj"].data)
-        .map(|(&k, &j)| CorrEdge {
-            patch: k as usize,
-            frame: j as usize,
-        })
-        .collect();
+    let edges = net_fixtures::corr_edges(t);
     (g, [p0, p1], edges)
 }
 

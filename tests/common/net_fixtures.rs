@@ -5,7 +5,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use pipeline::net::{StateDict, Tensor};
+use pipeline::net::{CorrEdge, StateDict, Tensor};
 
 /// `tests/data/net/NAME` of the workspace (found upwards from the crate being tested).
 pub fn data(name: &str) -> Vec<u8> {
@@ -41,4 +41,18 @@ pub fn check_rel(label: &str, what: &str, a: &[f32], b: &[f32], tol: f64) -> f64
     eprintln!("{label} {what}: max abs err {err:.3e}, scale {scale:.3e}, relative {rel:.3e}");
     assert!(rel <= tol, "{what}: relative error {rel:.3e} > {tol:e}");
     rel
+}
+
+/// The correlation edges of a fixture: patch `kk[e]` against frame `jj[e]`.
+#[allow(dead_code)] // not every test that includes this file correlates
+pub fn corr_edges(t: &BTreeMap<String, Tensor>) -> Vec<CorrEdge> {
+    t["kk"]
+        .data
+        .iter()
+        .zip(&t["jj"].data)
+        .map(|(&k, &j)| CorrEdge {
+            patch: k as usize,
+            frame: j as usize,
+        })
+        .collect()
 }

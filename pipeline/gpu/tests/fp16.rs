@@ -23,8 +23,8 @@
 use std::collections::BTreeMap;
 
 use pipeline::net::{
-    CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, NetDims, StateDict, Tensor, correlation,
-    correlation_r0, patchify,
+    CORR_FEATURES, CorrPyramid, DevoNet, NetDims, StateDict, Tensor, correlation, correlation_r0,
+    patchify,
 };
 use pipeline_gpu::bench::BenchInputs;
 use pipeline_gpu::{GpuConfig, GpuEngine, GpuError, Precision, probe_adapter};
@@ -179,15 +179,7 @@ fn fp16_correlation_on_fixtures_is_within_the_derived_bound_of_cpu() {
         pyramid(&abs(&t["fmap"].data), c, h, w),
         pyramid(&abs(&t["fmap2"].data), c, h, w),
     ];
-    let edges: Vec<CorrEdge> = t["kk"]
-        .data
-        .iter()
-        .zip(&t["jj"].data)
-        .map(|(&k, &j)| CorrEdge {
-            patch: k as usize,
-            frame: j as usize,
-        })
-        .collect();
+    let edges = net_fixtures::corr_edges(&t);
     let e = edges.len();
     let coords = &t["coords"].data;
 

@@ -209,15 +209,7 @@ fn corr_setup(g: &mut GpuEngine, t: &BTreeMap<String, Tensor>) -> CorrSetup {
     p0.build(&t["fmap"].data);
     let mut p1 = CorrPyramid::new(c, h, w);
     p1.build(&t["fmap2"].data);
-    let edges = t["kk"]
-        .data
-        .iter()
-        .zip(&t["jj"].data)
-        .map(|(&k, &j)| CorrEdge {
-            patch: k as usize,
-            frame: j as usize,
-        })
-        .collect();
+    let edges = net_fixtures::corr_edges(t);
     CorrSetup {
         edges,
         gmap,
