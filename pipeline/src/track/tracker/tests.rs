@@ -252,6 +252,33 @@ fn bad_input_is_reported_not_fatal() {
     ));
 }
 
+/// The encoder calls of a test front end that wraps another (`self.inner`), forwarded as they are.
+macro_rules! forward_encoders {
+    () => {
+        fn prepare(
+            &mut self,
+            w: usize,
+            h: usize,
+            m: usize,
+            s: usize,
+        ) -> Result<FeatureGrid, FrontEndError> {
+            self.inner.prepare(w, h, m, s)
+        }
+        fn encode_left(
+            &mut self,
+            slot: u32,
+            t: i64,
+            v: &[f32],
+            c: &mut [[f32; 2]],
+        ) -> Result<(), FrontEndError> {
+            self.inner.encode_left(slot, t, v, c)
+        }
+        fn encode_right(&mut self, slot: u32, v: &[f32]) -> Result<(), FrontEndError> {
+            self.inner.encode_right(slot, v)
+        }
+    };
+}
+
 /// A front end that turns to NaN after `good` update calls.
 struct Poisoned {
     inner: GeometricFrontEnd,
@@ -260,27 +287,7 @@ struct Poisoned {
 }
 
 impl FrontEnd for Poisoned {
-    fn prepare(
-        &mut self,
-        w: usize,
-        h: usize,
-        m: usize,
-        s: usize,
-    ) -> Result<FeatureGrid, FrontEndError> {
-        self.inner.prepare(w, h, m, s)
-    }
-    fn encode_left(
-        &mut self,
-        slot: u32,
-        t: i64,
-        v: &[f32],
-        c: &mut [[f32; 2]],
-    ) -> Result<(), FrontEndError> {
-        self.inner.encode_left(slot, t, v, c)
-    }
-    fn encode_right(&mut self, slot: u32, v: &[f32]) -> Result<(), FrontEndError> {
-        self.inner.encode_right(slot, v)
-    }
+    forward_encoders!();
     fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
         self.inner.remap_states(set, map)
     }
@@ -484,27 +491,7 @@ impl Tagging {
 }
 
 impl FrontEnd for Tagging {
-    fn prepare(
-        &mut self,
-        w: usize,
-        h: usize,
-        m: usize,
-        s: usize,
-    ) -> Result<FeatureGrid, FrontEndError> {
-        self.inner.prepare(w, h, m, s)
-    }
-    fn encode_left(
-        &mut self,
-        slot: u32,
-        t: i64,
-        v: &[f32],
-        c: &mut [[f32; 2]],
-    ) -> Result<(), FrontEndError> {
-        self.inner.encode_left(slot, t, v, c)
-    }
-    fn encode_right(&mut self, slot: u32, v: &[f32]) -> Result<(), FrontEndError> {
-        self.inner.encode_right(slot, v)
-    }
+    forward_encoders!();
     fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
         let rows = self.states.rows(set);
         let keeps_all = map.len() >= rows
