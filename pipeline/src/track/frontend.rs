@@ -11,10 +11,10 @@
 //! feature grid), integer `k` = centre of feature pixel `k`.
 //!
 //! Call order per frame: [`FrontEnd::encode_left`] (always), [`FrontEnd::encode_right`] (only if
-//! the frame is kept), then any number of [`FrontEnd::update`], [`FrontEnd::stereo_scores`],
-//! [`FrontEnd::stereo_refine`] and [`FrontEnd::remap_states`] calls. Implementations:
-//! [`DevoFrontEnd`] here, the GPU backend, and the ground-truth oracle of the root package's
-//! tests.
+//! the frame is kept), then any number of [`FrontEnd::update`], [`FrontEnd::stereo_scores`] (or
+//! [`FrontEnd::stereo_best`]), [`FrontEnd::stereo_refine`] and [`FrontEnd::remap_states`] calls.
+//! Implementations: [`DevoFrontEnd`] here, the GPU backend, and the ground-truth oracle of the
+//! root package's tests.
 
 use crate::net::{
     CORR_FEATURES, CorrEdge, CorrPyramid, DevoNet, Edges, FrameFeatures, FrameScratch, NetError,
@@ -67,6 +67,47 @@ pub struct PatchRef {
     pub frame_id: i64,
     /// The patch centre on the left image (¼-res px).
     pub centre: [f32; 2],
+}
+
+/// One patch's block-matching result ([`FrontEnd::stereo_best`]): the winning candidate and the
+/// scores at `best − step`, `best` and `best + step` (NaN where that candidate does not exist,
+/// or all three NaN when no score is finite).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct StereoBest {
+    /// Index of the winning offset; `None` when no score is finite.
+    pub best: Option<u32>,
+    /// Scores at `best − step`, `best`, `best + step`.
+    pub scores: [f32; 3],
+}
+
+impl StereoBest {
+    /// No winner.
+    pub const NONE: StereoBest = StereoBest {
+        best: None,
+        scores: [f32::NAN; 3],
+    };
+
+    /// The result for one patch's candidate scores `row`
+    /// ([`best_candidate`](super::stereo::best_candidate) picks the winner).
+    pub fn of(row: &[f32], step: usize) -> StereoBest {
+        let Some(b) = super::stereo::best_candidate(row) else {
+            return StereoBest::NONE;
+        };
+        let at = |i: Option<usize>| i.and_then(|i| row.get(i)).copied().unwrap_or(f32::NAN);
+        StereoBest {
+            best: Some(b as u32),
+            scores: [at(b.checked_sub(step)), row[b], at(b.checked_add(step))],
+        }
+    }
+
+    /// [`subpixel_offset`](super::stereo::subpixel_offset) of the winner (in units of `step`
+    /// candidates): the same value as on the full row, since a missing neighbour is NaN here.
+    pub fn subpixel(&self) -> f64 {
+        if self.best.is_none() {
+            return 0.0;
+        }
+        super::stereo::subpixel_offset(&self.scores, 1, 1)
+    }
 }
 
 /// The recurrent-state arrays a front end keeps for the tracker (`[rows][hidden_dim]` each).
@@ -169,6 +210,36 @@ pub trait FrontEnd {
         offsets: &[f32],
         scores: &mut [f32],
     ) -> Result<(), FrontEndError>;
+
+    /// Block matching reduced per patch (tracker.md §8.1): for each patch the winner of
+    /// [`FrontEnd::stereo_scores`] over `offsets` ([`StereoBest::of`]: first maximum, non-finite
+    /// scores never win) and the scores `step` candidates either side of it, which is all the
+    /// tracker reads. `out` is `[P]`. The default scores every candidate into `scratch`
+    /// (`[P][offsets.len()]`, grown as needed) and reduces on the host; a device front end can
+    /// reduce where the scores are and send back one [`StereoBest`] per patch.
+    fn stereo_best(
+        &mut self,
+        patches: &[PatchRef],
+        offsets: &[f32],
+        step: usize,
+        scratch: &mut Vec<f32>,
+        out: &mut [StereoBest],
+    ) -> Result<(), FrontEndError> {
+        let n = offsets.len();
+        if out.len() < patches.len() {
+            return Err(FrontEndError::Other(format!(
+                "{} block-matching results for {} patches",
+                out.len(),
+                patches.len()
+            )));
+        }
+        scratch.resize(patches.len() * n, 0.0);
+        self.stereo_scores(patches, offsets, scratch)?;
+        for (q, b) in out[..patches.len()].iter_mut().enumerate() {
+            *b = StereoBest::of(&scratch[q * n..(q + 1) * n], step);
+        }
+        Ok(())
+    }
 
     /// Stereo refinement (§8.2): update-operator passes on left→right edges at the fixed
     /// coordinates `coords` (`[P][2][3][3]`, in the right image of the patch's frame); patch

@@ -36,7 +36,7 @@ pub use config::{
 };
 pub use frontend::{
     DevoFrontEnd, EdgeRef, FRESH_STATE, FeatureGrid, FrontEnd, FrontEndError, HostStates, PatchRef,
-    StateSet, check_state_map,
+    StateSet, StereoBest, check_state_map,
 };
 pub use geometric::{GeometricFrontEnd, GeometricScene, Plane};
 pub use history::{History, StampedPose};

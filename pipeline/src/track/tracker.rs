@@ -49,12 +49,12 @@ use super::ba::{
 };
 use super::config::{ConfigError, MotionModel, TrackerConfig};
 use super::frontend::{
-    EdgeRef, FRESH_STATE, FeatureGrid, FrontEnd, FrontEndError, PatchRef, StateSet,
+    EdgeRef, FRESH_STATE, FeatureGrid, FrontEnd, FrontEndError, PatchRef, StateSet, StereoBest,
 };
 use super::history::{History, StampedPose};
 use super::project::{Intrinsics, reproject_clamped};
 use super::se3::Se3;
-use super::stereo::{best_candidate, depth_from_disparity, disparity_offsets, subpixel_offset};
+use super::stereo::{depth_from_disparity, disparity_offsets};
 use crate::net::{SplitMix64, Uniforms};
 use crate::voxel::{BINS, normalize_std};
 
@@ -248,6 +248,7 @@ pub struct Tracker<F: FrontEnd> {
     offsets: Vec<f32>,
     patch_refs: Vec<PatchRef>,
     scores: Vec<f32>,
+    bm_best: Vec<StereoBest>,
     lr_coords: Vec<f32>,
     lr_weight: Vec<f32>,
     disp: Vec<f64>,
@@ -355,6 +356,7 @@ impl<F: FrontEnd> Tracker<F> {
             offsets: Vec::with_capacity(sr),
             patch_refs: Vec::with_capacity(config.init_frames.max(1) * m),
             scores: Vec::with_capacity(config.init_frames.max(1) * m * sr),
+            bm_best: Vec::with_capacity(config.init_frames.max(1) * m),
             lr_coords: Vec::with_capacity(config.init_frames.max(1) * m * 18),
             lr_weight: Vec::with_capacity(config.init_frames.max(1) * m * 2),
             disp: Vec::with_capacity(config.init_frames.max(1) * m),
@@ -978,19 +980,22 @@ impl<F: FrontEnd> Tracker<F> {
             self.cx_shift4 as f32,
             &mut self.offsets,
         );
-        let sr = self.offsets.len();
-        self.scores.resize(np * sr, 0.0);
-        self.fe
-            .stereo_scores(&self.patch_refs, &self.offsets, &mut self.scores)?;
+        // Candidates are ¼ px apart: the neighbours one ¼-res px away (sub-pixel) are 4 steps off.
+        self.bm_best.resize(np, StereoBest::NONE);
+        self.fe.stereo_best(
+            &self.patch_refs,
+            &self.offsets,
+            4,
+            &mut self.scores,
+            &mut self.bm_best,
+        )?;
         self.disp.clear();
         self.lr_coords.resize(np * 18, 0.0);
         for q in 0..np {
-            let row = &self.scores[q * sr..(q + 1) * sr];
-            let s = best_candidate(row).unwrap_or(0);
-            let mut d0 = s as f64 * 0.25;
+            let b = self.bm_best[q];
+            let mut d0 = b.best.unwrap_or(0) as f64 * 0.25;
             if self.cfg.stereo_subpixel {
-                // Candidates are ¼ px apart: the neighbours one ¼-res px away are 4 steps off.
-                d0 += subpixel_offset(row, s, 4);
+                d0 += b.subpixel();
             }
             self.disp.push(d0);
             let c = self.patches[k0 + q].centre_px;
