@@ -34,13 +34,22 @@ pub(crate) enum K {
     /// [`shaders::PATCHIFY`] on the correlation storage (pyramid level 1 → patch store), in the
     /// correlation's precision; [`K::Patchify`] is the fp32 one (context patches).
     PatchifyG,
+    BmScores,
+    BmBest,
 }
 
 /// The kernels that read or write the correlation data (pyramid levels, patch store), compiled
 /// with `st = f16` when the engine runs the correlation in fp16.
-const CORR_STORAGE: [K; 5] = [K::PyrL1, K::PyrL2, K::PatchifyG, K::Corr, K::CorrR0];
+const CORR_STORAGE: [K; 6] = [
+    K::PyrL1,
+    K::PyrL2,
+    K::PatchifyG,
+    K::Corr,
+    K::CorrR0,
+    K::BmScores,
+];
 
-const SOURCES: [(K, &str); 20] = [
+const SOURCES: [(K, &str); 22] = [
     (K::Conv, shaders::CONV),
     (K::Linear, shaders::LINEAR),
     (K::InormStats, shaders::INORM_STATS),
@@ -61,6 +70,8 @@ const SOURCES: [(K, &str); 20] = [
     (K::GateCombine, shaders::GATE_COMBINE),
     (K::Heads, shaders::HEADS),
     (K::PatchifyG, shaders::PATCHIFY),
+    (K::BmScores, shaders::BM_SCORES),
+    (K::BmBest, shaders::BM_BEST),
 ];
 
 /// The storage precision of the correlation data: the feature pyramids of the ring, the patch

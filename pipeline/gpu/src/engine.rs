@@ -9,7 +9,7 @@ use crate::GpuError;
 use crate::ctx::{AdapterSummary, Gpu, K, Precision, Step, Traffic, grid};
 use crate::weights::{ConvW, EncoderW, LinW, LnW, NetW};
 use pipeline::net::{f16_to_f32, f32_to_f16};
-use pipeline::track::FRESH_STATE;
+use pipeline::track::{FRESH_STATE, StereoBest};
 
 /// Sizes the engine allocates for, once, at construction.
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -41,6 +41,19 @@ impl GpuConfig {
             max_edges: 4096,
         }
     }
+}
+
+/// One block-matching search ([`GpuEngine::block_match_scores`]): the centre feature of patch
+/// `patch` of the store against ring slot `frame`, at `(centre[0] − offset, centre[1])` for every
+/// offset of the call (¼-res px, level 1, bilinear, zero padding).
+#[derive(Copy, Clone, Debug, PartialEq)]
+pub struct BmSearch {
+    /// Patch of the device's patch store.
+    pub patch: usize,
+    /// Ring slot whose level-1 map is searched.
+    pub frame: usize,
+    /// The patch centre (¼-res px).
+    pub centre: [f32; 2],
 }
 
 fn p16(v: &[u32]) -> [u32; 16] {
@@ -239,6 +252,60 @@ struct UpdateRes {
     staging: wgpu::Buffer,
 }
 
+/// Device buffers of block matching with device-generated candidates, for up to `patches`
+/// searches of `cands` candidates each (remade larger when a call needs more).
+struct BmRes {
+    patches: usize,
+    cands: usize,
+    /// `[P][4]` u32: patch, ring slot, centre x and y bits.
+    bm: wgpu::Buffer,
+    offsets: wgpu::Buffer,
+    /// `[P][n]` scores; they stay on the device when only the reduction is read.
+    scores: wgpu::Buffer,
+    /// `[P][4]` u32: winner and the bits of its and its neighbours' scores.
+    best: wgpu::Buffer,
+    scores_step: Step,
+    best_step: Step,
+    staging: wgpu::Buffer,
+    /// The offsets on the device (an unchanged list is not uploaded again).
+    sent_offsets: Vec<f32>,
+}
+
+impl BmRes {
+    fn new(
+        gpu: &Gpu,
+        patches: usize,
+        cands: usize,
+        store: &wgpu::Buffer,
+        l1: &wgpu::Buffer,
+    ) -> Result<BmRes, GpuError> {
+        let bm = gpu.buf("bm searches", 4 * patches, None)?;
+        let offsets = gpu.buf("bm offsets", cands, None)?;
+        let scores = gpu.buf("bm scores", patches * cands, None)?;
+        let best = gpu.buf("bm best", 4 * patches, None)?;
+        let z = [0u32; 16];
+        let scores_step = gpu.step(
+            K::BmScores,
+            z,
+            &[store, l1, &bm, &offsets, &scores],
+            (0, 0, 0),
+        );
+        let best_step = gpu.step(K::BmBest, z, &[&scores, &best], (0, 0, 0));
+        Ok(BmRes {
+            patches,
+            cands,
+            bm,
+            offsets,
+            scores,
+            best,
+            scores_step,
+            best_step,
+            staging: gpu.staging((patches * cands).max(4 * patches)),
+            sent_offsets: Vec::with_capacity(cands),
+        })
+    }
+}
+
 /// What each update step's parameters depend on.
 #[derive(Copy, Clone)]
 enum Rows {
@@ -262,6 +329,9 @@ struct HostScratch {
     state_map: Vec<i32>,
     /// fp16 bits of patches on their way to or from the device store.
     half: Vec<u16>,
+    /// Block-matching searches as the kernel reads them (`[P][4]`), and the per-patch results.
+    bm_words: Vec<u32>,
+    bm_out: Vec<u32>,
 }
 
 /// The DEVO network on a wgpu device.
@@ -296,6 +366,8 @@ pub struct GpuEngine {
     patch_i: Step,
     staging: wgpu::Buffer,
     upd: UpdateRes,
+    /// Block matching with device-generated candidates (made at the first call).
+    bm: Option<BmRes>,
     banks: Vec<StateBank>,
     host: HostScratch,
     _enc: EncBufs,
@@ -472,6 +544,7 @@ impl GpuEngine {
             patch_i,
             staging,
             upd,
+            bm: None,
             banks: Vec::new(),
             host: HostScratch::default(),
             _enc: enc,
@@ -987,6 +1060,175 @@ impl GpuEngine {
             &mut [(&self.upd.r0_centre, 0, out)],
             "correlation r0 centres",
         )
+    }
+
+    /// Uploads what defines the searches (16 bytes per search, and the offsets when they
+    /// changed) and sets the scoring kernel's sizes; the candidates' coordinates are made on the
+    /// device.
+    fn bm_prepare(&mut self, searches: &[BmSearch], offsets: &[f32]) -> Result<(), GpuError> {
+        let (p, n) = (searches.len(), offsets.len());
+        for q in searches {
+            if q.patch >= self.cfg.max_patches || q.frame >= self.cfg.ring {
+                return Err(GpuError::Config(format!(
+                    "block-matching search (patch {}, frame {}) outside the store ({} patches, \
+                     {} frames)",
+                    q.patch, q.frame, self.cfg.max_patches, self.cfg.ring
+                )));
+            }
+        }
+        let fits = self
+            .bm
+            .as_ref()
+            .is_some_and(|b| b.patches >= p && b.cands >= n);
+        if !fits {
+            let (cp, cn) = self.bm.as_ref().map_or((0, 0), |b| (b.patches, b.cands));
+            let cp = cp.max(p).max(self.cfg.max_new_patches);
+            self.bm = Some(BmRes::new(
+                &self.gpu,
+                cp,
+                cn.max(n),
+                &self.patches,
+                &self.ring_l1,
+            )?);
+        }
+        let h = &mut self.host;
+        h.bm_words.clear();
+        for q in searches {
+            h.bm_words.extend_from_slice(&[
+                q.patch as u32,
+                q.frame as u32,
+                q.centre[0].to_bits(),
+                q.centre[1].to_bits(),
+            ]);
+        }
+        let b = self.bm.as_mut().ok_or_else(|| {
+            GpuError::Config("block-matching buffers missing after allocation".into())
+        })?;
+        self.gpu
+            .upload(&b.bm, 0, bytemuck::cast_slice(&self.host.bm_words));
+        if b.sent_offsets != offsets {
+            self.gpu
+                .upload(&b.offsets, 0, bytemuck::cast_slice(offsets));
+            b.sent_offsets.clear();
+            b.sent_offsets.extend_from_slice(offsets);
+        }
+        let (cf, fh, fw) = (self.dims.dim_fnet as u32, self.fh as u32, self.fw as u32);
+        self.gpu.set(
+            &mut b.scores_step,
+            p16(&[cf, fh, fw, p as u32, fh * fw * cf, n as u32]),
+            grid(p * n, 64),
+        );
+        Ok(())
+    }
+
+    /// Block-matching scores with the candidates generated on the device: `out[q][s]` (`[P][n]`)
+    /// is the radius-0 level-1 correlation of search `q`'s patch centre at
+    /// `(centre[0] − offsets[s], centre[1])` in its ring slot, the value
+    /// [`GpuEngine::correlation_r0_centres`] gives for the same coordinates. Uploads 16 bytes per
+    /// search (and the offsets when they change) instead of 18 coordinates and an edge per
+    /// candidate.
+    pub fn block_match_scores(
+        &mut self,
+        searches: &[BmSearch],
+        offsets: &[f32],
+        out: &mut [f32],
+    ) -> Result<(), GpuError> {
+        let e = searches.len() * offsets.len();
+        if out.len() != e {
+            return Err(GpuError::Net(NetError::EdgeShape {
+                what: "block-matching scores",
+                len: out.len(),
+                edges: searches.len(),
+                per_edge: offsets.len(),
+            }));
+        }
+        if e == 0 {
+            return Ok(());
+        }
+        self.bm_prepare(searches, offsets)?;
+        let b = self.bm.as_ref().ok_or_else(|| {
+            GpuError::Config("block-matching buffers missing after allocation".into())
+        })?;
+        let mut enc = self.gpu.encoder();
+        self.gpu.record(&mut enc, [&b.scores_step]);
+        self.gpu.finish_read(
+            enc,
+            &b.staging,
+            &mut [(&b.scores, 0, out)],
+            "block-matching scores",
+        )
+    }
+
+    /// [`GpuEngine::block_match_scores`] reduced on the device: per search the winner and the
+    /// scores `step` candidates either side ([`StereoBest::of`] of its row, bit for bit), so
+    /// 16 bytes per search come back instead of one score per candidate.
+    pub fn block_match_best(
+        &mut self,
+        searches: &[BmSearch],
+        offsets: &[f32],
+        step: usize,
+        out: &mut [StereoBest],
+    ) -> Result<(), GpuError> {
+        let p = searches.len();
+        if out.len() != p {
+            return Err(GpuError::Net(NetError::EdgeShape {
+                what: "block-matching results",
+                len: out.len(),
+                edges: p,
+                per_edge: 1,
+            }));
+        }
+        if p == 0 {
+            return Ok(());
+        }
+        if offsets.is_empty() {
+            out.fill(StereoBest::NONE);
+            return Ok(());
+        }
+        self.bm_prepare(searches, offsets)?;
+        let n = offsets.len();
+        // A step of n or more has no neighbours either side (and cannot overflow on the device).
+        let step = step.min(n) as u32;
+        let mut res = std::mem::take(&mut self.host.bm_out);
+        res.resize(4 * p, 0);
+        let r = match self.bm.as_mut() {
+            Some(b) => {
+                self.gpu.set(
+                    &mut b.best_step,
+                    p16(&[p as u32, n as u32, step]),
+                    grid(p, 64),
+                );
+                let mut enc = self.gpu.encoder();
+                self.gpu.record(&mut enc, [&b.scores_step, &b.best_step]);
+                self.gpu.finish_read(
+                    enc,
+                    &b.staging,
+                    &mut [(&b.best, 0, &mut res[..4 * p])],
+                    "block-matching winners",
+                )
+            }
+            None => Err(GpuError::Config(
+                "block-matching buffers missing after allocation".into(),
+            )),
+        };
+        if r.is_ok() {
+            for (o, w) in out.iter_mut().zip(res.chunks_exact(4)) {
+                *o = if w[0] == u32::MAX {
+                    StereoBest::NONE
+                } else {
+                    StereoBest {
+                        best: Some(w[0]),
+                        scores: [
+                            f32::from_bits(w[1]),
+                            f32::from_bits(w[2]),
+                            f32::from_bits(w[3]),
+                        ],
+                    }
+                };
+            }
+        }
+        self.host.bm_out = res;
+        r
     }
 
     #[allow(clippy::too_many_arguments)]

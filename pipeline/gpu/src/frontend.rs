@@ -6,16 +6,17 @@
 //! there), and so do the recurrent states: one device bank per [`StateSet`], rebuilt on the
 //! device when the tracker adds, drops or reorders edges ([`FrontEnd::remap_states`]: a buffer
 //! clear for appends, else a 4-byte-per-row map and one gather kernel). Per update call only the
-//! edge arrays and coordinates go up and only the heads (`delta`, `weight`) come down; block
-//! matching reads back one score per candidate (the centre of its 3×3 correlation).
-//! [`GpuFrontEnd::traffic`] counts the bytes.
+//! edge arrays and coordinates go up and only the heads (`delta`, `weight`) come down. Block
+//! matching generates its candidates on the device from 16 bytes per patch (patch, slot, centre;
+//! the offset list once) and reduces them there too ([`FrontEnd::stereo_best`]): one winner and
+//! its two sub-pixel neighbours come back per patch. [`GpuFrontEnd::traffic`] counts the bytes.
 
 use pipeline::net::{CorrEdge, DevoNet, Edges, PatchSelector, SplitMix64, StateDict};
 use pipeline::track::{
-    EdgeRef, FeatureGrid, FrontEnd, FrontEndError, HostStates, PatchRef, StateSet,
+    EdgeRef, FeatureGrid, FrontEnd, FrontEndError, HostStates, PatchRef, StateSet, StereoBest,
 };
 
-use crate::{GpuConfig, GpuEngine, GpuError, NetRows, StatesId, Traffic};
+use crate::{BmSearch, GpuConfig, GpuEngine, GpuError, NetRows, StatesId, Traffic};
 
 impl From<GpuError> for FrontEndError {
     fn from(e: GpuError) -> FrontEndError {
@@ -50,6 +51,10 @@ pub struct GpuFrontEnd {
     jj: Vec<i64>,
     kk: Vec<i64>,
     bm_coords: Vec<f32>,
+    bm_searches: Vec<BmSearch>,
+    /// `false`: block matching as before the device candidates (every candidate's coordinates
+    /// and edge go up, every score comes down, the host reduces).
+    device_bm: bool,
     delta_scratch: Vec<f32>,
     /// The device state banks, per [`StateSet::index`] (opened in [`FrontEnd::prepare`]).
     banks: Option<[StatesId; 3]>,
@@ -89,6 +94,8 @@ impl GpuFrontEnd {
             jj: Vec::new(),
             kk: Vec::new(),
             bm_coords: Vec::new(),
+            bm_searches: Vec::new(),
+            device_bm: true,
             delta_scratch: Vec::new(),
             banks: None,
             host_states: None,
@@ -149,6 +156,13 @@ impl GpuFrontEnd {
         self.host_context = !resident;
     }
 
+    /// `false`: block matching uploads every candidate's coordinates and edge, reads back every
+    /// score and reduces on the host, as before the device-generated candidates; the results
+    /// are the same (the comparison and the traffic measurement use it). Default `true`.
+    pub fn set_device_block_matching(&mut self, device: bool) {
+        self.device_bm = device;
+    }
+
     /// Bytes uploaded to and read back from the device so far (zero before
     /// [`FrontEnd::prepare`]).
     pub fn traffic(&self) -> Traffic {
@@ -177,6 +191,20 @@ impl GpuFrontEnd {
             )));
         }
         Ok(s)
+    }
+
+    /// The device searches of `patches` (the right map of each patch's own frame).
+    fn searches(&mut self, patches: &[PatchRef]) -> Result<(), FrontEndError> {
+        self.bm_searches.clear();
+        for q in patches {
+            self.check_slot(q.slot)?;
+            self.bm_searches.push(BmSearch {
+                patch: q.slot as usize * self.m + q.patch as usize,
+                frame: self.slots + q.slot as usize,
+                centre: q.centre,
+            });
+        }
+        Ok(())
     }
 
     /// Runs correlation + update on the device for the edges in `cedges` (their `inp` rows
@@ -383,6 +411,19 @@ impl FrontEnd for GpuFrontEnd {
                 patches.len()
             )));
         }
+        if self.device_bm {
+            self.searches(patches)?;
+            let engine = self
+                .engine
+                .as_mut()
+                .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
+            engine.block_match_scores(
+                &self.bm_searches,
+                offsets,
+                &mut scores[..patches.len() * n],
+            )?;
+            return Ok(());
+        }
         self.cedges.clear();
         self.bm_coords.clear();
         for q in patches {
@@ -407,6 +448,39 @@ impl FrontEnd for GpuFrontEnd {
             .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
         // Only the centre pixel of each candidate's 3×3 correlation comes back.
         engine.correlation_r0_centres(&self.cedges, &self.bm_coords, &mut scores[..e])?;
+        Ok(())
+    }
+
+    fn stereo_best(
+        &mut self,
+        patches: &[PatchRef],
+        offsets: &[f32],
+        step: usize,
+        scratch: &mut Vec<f32>,
+        out: &mut [StereoBest],
+    ) -> Result<(), FrontEndError> {
+        let p = patches.len();
+        if out.len() < p {
+            return Err(FrontEndError::Other(format!(
+                "{} block-matching results for {p} patches",
+                out.len()
+            )));
+        }
+        if !self.device_bm {
+            let n = offsets.len();
+            scratch.resize(p * n, 0.0);
+            self.stereo_scores(patches, offsets, scratch)?;
+            for (q, b) in out[..p].iter_mut().enumerate() {
+                *b = StereoBest::of(&scratch[q * n..(q + 1) * n], step);
+            }
+            return Ok(());
+        }
+        self.searches(patches)?;
+        let engine = self
+            .engine
+            .as_mut()
+            .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
+        engine.block_match_best(&self.bm_searches, offsets, step, &mut out[..p])?;
         Ok(())
     }
 

@@ -417,6 +417,73 @@ fn main(@builtin(global_invocation_id) gid: vec3<u32>) {
 }
 "#;
 
+/// Block-matching scores with the candidates generated on the device (tracker.md §8.1): patch
+/// `q` is `bm[q] = (patch, ring slot, centre x bits, centre y bits)` and its candidate `s` is the
+/// radius-0 correlation of the patch's centre feature at `(cx − offsets[s], cy)` on level 1, the
+/// same arithmetic as [`CORR_R0`] at patch pixel 4. `out[q][s]`.
+/// a = (c, h, w, patches), b = (slot_l1, candidates).
+pub(crate) const BM_SCORES: &str = r#"
+@group(0) @binding(1) var<storage, read> gmap: array<st>;
+@group(0) @binding(2) var<storage, read> l1: array<st>;
+@group(0) @binding(3) var<storage, read> bm: array<u32>;
+@group(0) @binding(4) var<storage, read> offsets: array<f32>;
+@group(0) @binding(5) var<storage, read_write> out: array<f32>;
+fn tap(gb: u32, frame: u32, yy: i32, xx: i32) -> f32 {
+  let c = p.a.x; let h = p.a.y; let w = p.a.z;
+  if (yy < 0 || xx < 0 || yy >= i32(h) || xx >= i32(w)) { return 0.0; }
+  let fb = frame * p.b.x + (u32(yy) * w + u32(xx)) * c;
+  var v = 0.0;
+  for (var k = 0u; k < c; k++) { v = fma(f32(gmap[gb + k]), f32(l1[fb + k]), v); }
+  return v;
+}
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+  let i = gid.x + gid.y * nw.x * 64u;
+  let n = p.b.y;
+  if (i >= p.a.w * n) { return; }
+  let q = i / n; let s = i % n;
+  let pat = bm[4u * q]; let frame = bm[4u * q + 1u];
+  let x = bitcast<f32>(bm[4u * q + 2u]) - offsets[s]; let y = bitcast<f32>(bm[4u * q + 3u]);
+  if (!(finite(x) && finite(y))) { out[i] = 0.0; return; }
+  let xc = clamp(x, -1.0e6, 1.0e6); let yc = clamp(y, -1.0e6, 1.0e6);
+  let x0 = floor(xc); let y0 = floor(yc);
+  let fx = xc - x0; let fy = yc - y0;
+  let xi = i32(x0); let yi = i32(y0);
+  let gb = (pat * 9u + 4u) * p.a.x;
+  out[i] = (1.0 - fy) * (1.0 - fx) * tap(gb, frame, yi, xi) + (1.0 - fy) * fx * tap(gb, frame, yi, xi + 1)
+         + fy * (1.0 - fx) * tap(gb, frame, yi + 1, xi) + fy * fx * tap(gb, frame, yi + 1, xi + 1);
+}
+"#;
+
+/// Block matching reduced per patch: over the scores `sc[q][0..n]` the first maximum among the
+/// finite ones (`best`, `u32::MAX` when none is finite) and the score bits at `best − step`,
+/// `best`, `best + step` (a NaN where the candidate does not exist): `out[q] = (best, lo, mid,
+/// hi)`. a = (patches, n, step).
+pub(crate) const BM_BEST: &str = r#"
+@group(0) @binding(1) var<storage, read> sc: array<f32>;
+@group(0) @binding(2) var<storage, read_write> out: array<u32>;
+@compute @workgroup_size(64)
+fn main(@builtin(global_invocation_id) gid: vec3<u32>, @builtin(num_workgroups) nw: vec3<u32>) {
+  let q = gid.x + gid.y * nw.x * 64u;
+  if (q >= p.a.x) { return; }
+  let n = p.a.y; let step = p.a.z;
+  let none = 0xffffffffu;
+  var best = none; var bv = 0.0;
+  for (var s = 0u; s < n; s++) {
+    let v = sc[q * n + s];
+    if (finite(v) && (best == none || v > bv)) { best = s; bv = v; }
+  }
+  let nan = 0x7fc00000u;
+  var lo = nan; var mid = nan; var hi = nan;
+  if (best != none) {
+    mid = bitcast<u32>(bv);
+    if (best >= step) { lo = bitcast<u32>(sc[q * n + best - step]); }
+    if (best + step < n) { hi = bitcast<u32>(sc[q * n + best + step]); }
+  }
+  out[4u * q] = best; out[4u * q + 1u] = lo; out[4u * q + 2u] = mid; out[4u * q + 3u] = hi;
+}
+"#;
+
 /// LayerNorm over rows of `d`, in place, eps 1e-3, optional ReLU; one 64-thread workgroup per
 /// row (workgroups laid out 2-D for large row counts). a = (rows, d, relu).
 pub(crate) const LAYERNORM: &str = r#"

@@ -3,9 +3,10 @@
 //! only when the machine has no GPU adapter at all.
 
 use pipeline::net::{DevoNet, StateDict, Tensor, Threads};
+use pipeline::track::stereo::{best_candidate, disparity_offsets, subpixel_offset};
 use pipeline::track::{
     DevoFrontEnd, EdgeRef, FRESH_STATE, FeatureGrid, FrontEnd, FrontEndError, Intrinsics, PatchRef,
-    StateSet, StereoGeometry, Tracker, TrackerConfig,
+    StateSet, StereoBest, StereoGeometry, Tracker, TrackerConfig,
 };
 use pipeline_gpu::GpuFrontEnd;
 
@@ -441,5 +442,194 @@ fn tracker_keeps_hidden_states_on_the_device() {
     assert!(
         maps < hidden / 8,
         "remap uploads {maps} bytes vs {hidden} of hidden states"
+    );
+}
+
+/// `(best, score bits)` of a block-matching result, so NaNs compare equal bit for bit.
+fn bm_bits(b: &StereoBest) -> (Option<u32>, [u32; 3]) {
+    (b.best, b.scores.map(f32::to_bits))
+}
+
+/// The per-patch reduction the tracker now asks for gives what it computed from the full rows
+/// before (`best_candidate`, then `subpixel_offset` on the row), on rows with ties, NaNs,
+/// infinities, winners at either end and steps past the row.
+#[test]
+fn stereo_best_reduces_as_the_full_row_did() {
+    let nan = f32::NAN;
+    let rows: [&[f32]; 9] = [
+        &[0.1, 0.7, 0.3, 0.7, 0.2, 0.1, 0.65, 0.69, 0.4],
+        &[nan, nan, nan],
+        &[nan, 2.0, f32::INFINITY, 1.0, 1.5, 1.9],
+        &[5.0, 1.0, 2.0, 3.0, 4.0, 4.5, 4.9, 4.0, 3.0],
+        &[0.0, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0],
+        &[0.0; 6],
+        &[-0.0, 0.0, -1.0, nan, 3.0, 2.0, 2.9, 1.0, 3.1],
+        &[1.0],
+        &[],
+    ];
+    for row in rows {
+        for step in [0, 1, 2, 4, 9, 100] {
+            let b = StereoBest::of(row, step);
+            let old = best_candidate(row);
+            assert_eq!(b.best.map(|s| s as usize), old, "{row:?} step {step}");
+            let s = old.unwrap_or(0);
+            assert_eq!(
+                b.subpixel().to_bits(),
+                subpixel_offset(row, s, step).to_bits(),
+                "{row:?} step {step}"
+            );
+        }
+    }
+}
+
+/// Block matching with the candidates generated and reduced on the device against the path it
+/// replaced (every candidate's coordinates up, every score down, reduced on the host) and the
+/// CPU front end: the same scores and winners bit for bit between the two GPU paths, the CPU's
+/// scores within the parity tolerance, and exactly the bytes the searches define.
+#[test]
+fn device_block_matching_gives_the_same_bits_and_crosses_fewer_bytes() {
+    let bytes = data("small_checkpoint.pth");
+    let sd = StateDict::from_bytes(&bytes).unwrap();
+    let (w, h, m, slots) = (96, 64, 16, 2);
+    let mut fronts = Vec::new();
+    for device in [true, false] {
+        let mut f = GpuFrontEnd::new(sd.clone(), 42, 64).unwrap();
+        f.set_device_block_matching(device);
+        match f.prepare(w, h, m, slots) {
+            Ok(_) => fronts.push(f),
+            Err(e) if e.to_string().contains("no GPU adapter") => {
+                eprintln!(
+                    "no Vulkan/Metal/DX12 adapter on this machine, block-matching test skipped: {e}"
+                );
+                return;
+            }
+            Err(e) => panic!("{e}"),
+        }
+    }
+    let mut cpu = DevoFrontEnd::new(DevoNet::from_state_dict(&sd).unwrap(), Threads::Single, 42);
+    cpu.prepare(w, h, m, slots).unwrap();
+    let io = net_fixtures::io("small_io.safetensors");
+    let v0: &Tensor = &io["voxels"];
+    let v1: Vec<f32> = v0.data.iter().rev().map(|x| 0.8 * x).collect();
+    let mut centres = [vec![[0.0f32; 2]; m], vec![[0.0f32; 2]; m]];
+    for (s, v) in [&v0.data, &v1].into_iter().enumerate() {
+        let right: Vec<f32> = v.iter().map(|x| 0.9 * x + 0.01).collect();
+        for f in fronts.iter_mut() {
+            f.encode_left(s as u32, 0, v, &mut centres[s]).unwrap();
+            f.encode_right(s as u32, &right).unwrap();
+        }
+        cpu.encode_left(s as u32, 0, v, &mut centres[s]).unwrap();
+        cpu.encode_right(s as u32, &right).unwrap();
+    }
+    // Slot 0's patches, then both slots' (more searches than one frame's patches: the device
+    // buffers grow), with fractional centres and one far outside the map (zero padding).
+    let refs = |slots: &[u32]| -> Vec<PatchRef> {
+        let mut v = Vec::new();
+        for &s in slots {
+            for (p, &[x, y]) in centres[s as usize].iter().enumerate() {
+                let jitter = (p % 4) as f32 * 0.3;
+                v.push(PatchRef {
+                    slot: s,
+                    patch: p as u32,
+                    frame_id: s as i64,
+                    centre: if p == 5 {
+                        [-40.0, y]
+                    } else {
+                        [x + jitter, y - jitter]
+                    },
+                });
+            }
+        }
+        v
+    };
+    let mut offsets = Vec::new();
+    disparity_offsets(32, -1.25, &mut offsets);
+    let calls: [(Vec<PatchRef>, Vec<f32>); 3] = [
+        (refs(&[0]), offsets.clone()),
+        (refs(&[0, 1]), offsets.clone()),
+        (refs(&[1, 0]), vec![0.0, 0.25, 0.5, 3.0, 7.75]),
+    ];
+    let step = 4;
+    for (call, (patches, offs)) in calls.iter().enumerate() {
+        let (p, n) = (patches.len(), offs.len());
+        let mut scores = Vec::new();
+        let mut bests = Vec::new();
+        let mut traffic = Vec::new();
+        for f in fronts.iter_mut() {
+            let mut sc = vec![0.0; p * n];
+            f.stereo_scores(patches, offs, &mut sc).unwrap();
+            let t0 = f.traffic();
+            let mut best = vec![StereoBest::NONE; p];
+            let mut scratch = Vec::new();
+            f.stereo_best(patches, offs, step, &mut scratch, &mut best)
+                .unwrap();
+            traffic.push(f.traffic().since(t0));
+            scores.push(sc);
+            bests.push(best);
+        }
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(
+            bits(&scores[0]),
+            bits(&scores[1]),
+            "call {call}: device candidates, the same scores bit for bit"
+        );
+        let mut sc = vec![0.0; p * n];
+        cpu.stereo_scores(patches, offs, &mut sc).unwrap();
+        check(
+            &format!("call {call}: block-matching scores"),
+            &scores[0],
+            &sc,
+        );
+        assert!(scores[0][5 * n..6 * n].iter().all(|&v| v == 0.0), "padding");
+        for q in 0..p {
+            let row = &scores[0][q * n..(q + 1) * n];
+            let want = bm_bits(&StereoBest::of(row, step));
+            assert_eq!(
+                bm_bits(&bests[0][q]),
+                want,
+                "call {call}, patch {q}: device"
+            );
+            assert_eq!(bm_bits(&bests[1][q]), want, "call {call}, patch {q}: host");
+        }
+        // The device path sends 16 bytes per search, the offsets when they change (not at the
+        // second call, whose offsets are the first's; the stereo_scores call before each has
+        // already sent them) and two parameter blocks; it reads back 16 bytes per search.
+        let (dev, host) = (traffic[0], traffic[1]);
+        assert_eq!(
+            dev.up_bytes,
+            (16 * p + 2 * 64) as u64,
+            "call {call}: {dev:?}"
+        );
+        assert_eq!(dev.down_bytes, (16 * p) as u64, "call {call}: {dev:?}");
+        // The host path: per candidate an edge (8 bytes) and 18 coordinates up, one score down.
+        assert_eq!(host.down_bytes, (4 * p * n) as u64, "call {call}: {host:?}");
+        assert!(
+            host.up_bytes >= (80 * p * n) as u64,
+            "call {call}: {host:?}"
+        );
+        eprintln!(
+            "{p} patches × {n} candidates: up {} → {} bytes, down {} → {} bytes",
+            host.up_bytes, dev.up_bytes, host.down_bytes, dev.down_bytes
+        );
+    }
+    // A search outside the store or a bad slot is an error, not a panic.
+    let engine_bad = PatchRef {
+        slot: 9,
+        patch: 0,
+        frame_id: 0,
+        centre: [1.0, 1.0],
+    };
+    let mut best = vec![StereoBest::NONE; 1];
+    let mut scratch = Vec::new();
+    assert!(
+        fronts[0]
+            .stereo_best(&[engine_bad], &offsets, step, &mut scratch, &mut best)
+            .is_err()
+    );
+    assert!(
+        fronts[0]
+            .stereo_best(&calls[0].0, &offsets, step, &mut scratch, &mut best)
+            .is_err(),
+        "too few results"
     );
 }
