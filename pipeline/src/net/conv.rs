@@ -227,6 +227,57 @@ impl Conv2d {
         true
     }
 
+    /// This convolution as a stage of a fused Winograd chain ([`winograd::forward_chain`]).
+    pub(crate) fn stage<'a>(&'a self, skip: winograd::Skip<'a>) -> winograd::Stage<'a> {
+        winograd::Stage {
+            u: &self.wino,
+            bias: &self.bias,
+            cin: self.cin,
+            cout: self.cout,
+            skip,
+        }
+    }
+
+    /// The geometry of a fused chain of `convs` on an `h × w` input: `Some` when every one
+    /// runs as Winograd there (the switch as it is) with padding 1, so each keeps the size.
+    pub(crate) fn chain_geom(convs: &[&Conv2d], h: usize, w: usize) -> Option<winograd::Geom> {
+        let allow = winograd::winograd_enabled();
+        let ok = convs
+            .iter()
+            .all(|c| c.pad == 1 && c.winograd_geom_if(h, w, allow).is_some());
+        if ok {
+            winograd::Geom::new(h, w, 1)
+        } else {
+            None
+        }
+    }
+
+    /// Scratch floats of the fused chain of `convs` (at most 8) on an `h × w` input (0 when it
+    /// would not run fused).
+    pub(crate) fn chain_scratch_len(
+        convs: &[&Conv2d],
+        h: usize,
+        w: usize,
+        threads: Threads,
+    ) -> usize {
+        let Some(g) = Self::chain_geom(convs, h, w) else {
+            return 0;
+        };
+        let none = winograd::Skip::None;
+        let mut stages = [winograd::Stage {
+            u: &[],
+            bias: &[],
+            cin: 0,
+            cout: 0,
+            skip: none,
+        }; 8];
+        for (s, c) in stages.iter_mut().zip(convs) {
+            *s = c.stage(none);
+        }
+        let n = convs.len().min(stages.len());
+        winograd::chain_scratch_len(&stages[..n], &g, winograd::slots(threads))
+    }
+
     /// Multiplies the kernels execute for an `h × w` input on this CPU, with the Winograd
     /// switch as it is: Winograd layers count 36·cin·cout per 4×4 tile (the tiles of a row
     /// rounded up to 16), space-to-depth layers the non-zero taps of their phase kernels; the others

@@ -2,6 +2,7 @@
 
 use super::conv::{ChannelStats, Conv2d, Epilogue, instance_norm_apply};
 use super::gemm::Threads;
+use super::winograd::{self, Skip};
 
 /// Normalisation of an encoder (network.md §2: fnet uses instance norm, inet none).
 #[derive(Copy, Clone, Debug, PartialEq, Eq)]
@@ -79,6 +80,40 @@ impl Encoder {
         m
     }
 
+    /// The four convolutions of layer1 (two stride-1 residual blocks).
+    fn layer1_convs(&self) -> [&Conv2d; 4] {
+        let [b0, b1] = &self.layer1;
+        [&b0.conv1, &b0.conv2, &b1.conv1, &b1.conv2]
+    }
+
+    /// layer2.0's second convolution and layer2.1's two.
+    fn layer2_convs(&self) -> [&Conv2d; 3] {
+        let [b0, b1] = &self.layer2;
+        [&b0.conv2, &b1.conv1, &b1.conv2]
+    }
+
+    /// Whether the residual layers run as fused Winograd chains ([`winograd::forward_chain`]):
+    /// without normalisation (inet), where no layer waits for a whole plane's statistics.
+    fn fuses_layer(&self, convs: &[&Conv2d], h: usize, w: usize) -> bool {
+        self.norm == Norm::None && Conv2d::chain_geom(convs, h, w).is_some()
+    }
+
+    fn layer1_chain_scratch(&self, h2: usize, w2: usize, threads: Threads) -> usize {
+        let convs = self.layer1_convs();
+        if !self.fuses_layer(&convs, h2, w2) {
+            return 0;
+        }
+        Conv2d::chain_scratch_len(&convs, h2, w2, threads)
+    }
+
+    fn layer2_chain_scratch(&self, h4: usize, w4: usize, threads: Threads) -> usize {
+        let convs = self.layer2_convs();
+        if !self.fuses_layer(&convs, h4, w4) {
+            return 0;
+        }
+        Conv2d::chain_scratch_len(&convs, h4, w4, threads)
+    }
+
     /// Sizes `s` for an `h × w` input (no-op if it already is).
     pub(crate) fn prepare(&self, s: &mut EncoderScratch, h: usize, w: usize, threads: Threads) {
         let (h2, w2) = self.conv1.out_size(h, w).unwrap_or((0, 0));
@@ -96,6 +131,8 @@ impl Encoder {
                 .as_ref()
                 .map_or(0, |d| d.scratch_len(h2, w2, threads)),
             self.layer2[0].conv2.scratch_len(h4, w4, threads),
+            self.layer1_chain_scratch(h2, w2, threads),
+            self.layer2_chain_scratch(h4, w4, threads),
         ]
         .into_iter()
         .max()
@@ -181,9 +218,22 @@ impl Encoder {
         if inst && !a_raw {
             instance_norm_apply(a, h2 * w2, stats3, true);
         }
-        // layer1: two stride-1 blocks, a → a (via b, c). Without norm, the block's end
+        // layer1: two stride-1 blocks, a → a (via b, c). Without norm, the four convolutions
+        // run as one fused Winograd chain a → b when they can; else the block's end
         // ReLU(a + ReLU(conv2)) is fused into conv2 when it runs as Winograd.
-        for blk in &self.layer1 {
+        let l1 = self.layer1_convs();
+        let fused1 = self.fuses_layer(&l1, h2, w2);
+        if let (true, Some(g)) = (fused1, Conv2d::chain_geom(&l1, h2, w2)) {
+            let stages = [
+                l1[0].stage(Skip::None),
+                l1[1].stage(Skip::Input),
+                l1[2].stage(Skip::None),
+                l1[3].stage(Skip::Stage(1)),
+            ];
+            winograd::forward_chain(&stages, a, &g, b, col, threads);
+            std::mem::swap(a, b);
+        }
+        for blk in self.layer1.iter().filter(|_| !fused1) {
             if a_raw {
                 blk.conv1
                     .forward_pre(a, h2, w2, Some(stats3), b, col, epi_relu, stats, threads);
@@ -222,6 +272,22 @@ impl Encoder {
             .as_ref()
             .expect("layer2.0 always has a downsample (checked at load)");
         down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
+        let l2 = self.layer2_convs();
+        if let (true, Some(g)) = (
+            self.fuses_layer(&l2, h4, w4),
+            Conv2d::chain_geom(&l2, h4, w4),
+        ) {
+            // layer2.0's end and layer2.1 as one fused chain p → q (shortcut r).
+            let stages = [
+                l2[0].stage(Skip::Plane(&r[..n])),
+                l2[1].stage(Skip::None),
+                l2[2].stage(Skip::Stage(0)),
+            ];
+            winograd::forward_chain(&stages, p, &g, q, col, threads);
+            self.conv2
+                .forward(q, h4, w4, out, col, Epilogue::Bias, stats, threads);
+            return;
+        }
         if inst
             || !blk
                 .conv2

@@ -190,13 +190,38 @@ pub(crate) fn slots(threads: Threads) -> usize {
     faer::utils::thread::parallelism_degree(threads.par()).max(1)
 }
 
+/// Where row `y` of channel `c` of a plane lies: at `c·chan + (y mod ring)·width` floats. A whole
+/// plane has `chan = height·width` and a `ring` beyond its height; the row rings of a fused chain
+/// ([`forward_chain`]) hold the last `ring` rows of each channel.
+#[derive(Copy, Clone, Debug)]
+struct Layout {
+    chan: usize,
+    ring: usize,
+}
+
+impl Layout {
+    fn plane(h: usize, w: usize) -> Layout {
+        Layout {
+            chan: h * w,
+            ring: usize::MAX,
+        }
+    }
+
+    #[inline]
+    fn row(&self, c: usize, y: usize, w: usize) -> usize {
+        c * self.chan + (y % self.ring) * w
+    }
+}
+
 /// Raw pointers shared by the row-parallel calls; each call writes disjoint tile rows of `out`
 /// and of the row stats, and its own scratch slot.
 #[derive(Copy, Clone)]
 struct Ptrs {
     out: *mut f32,
+    out_lay: Layout,
     /// The residual input added before a last ReLU (null when none).
     skip: *const f32,
+    skip_lay: Layout,
     rowstats: *mut f32,
     slots: *mut f32,
 }
@@ -240,19 +265,25 @@ pub(crate) fn forward(
     let (rowstats, slot_mem) = scratch.split_at_mut(2 * cout * g.nty);
     let ptrs = Ptrs {
         out: out.as_mut_ptr(),
+        out_lay: Layout::plane(g.ho, g.wo),
         skip: skip.map_or(std::ptr::null(), |s| s.as_ptr()),
+        skip_lay: Layout::plane(g.ho, g.wo),
         rowstats: rowstats.as_mut_ptr(),
         slots: slot_mem.as_mut_ptr(),
     };
+    let lay = Layout::plane(g.h, g.w);
     let want_stats = stats.is_some();
     let run = |ty0: usize, ty1: usize, slot: usize| {
         #[cfg(target_arch = "x86_64")]
         // SAFETY: AVX-512F asserted; `slot < nslots`, so its scratch lies inside `slot_mem`;
         // tile rows `ty0..ty1` are this call's alone; the asserts above bound every buffer.
         unsafe {
-            avx512::rows(
-                u, bias, cin, cout, input, pre, g, ptrs, slot, ty0, ty1, relu, want_stats,
-            )
+            let padded = avx512::slot_padded(ptrs, slot, cin, g);
+            for ty in ty0..ty1 {
+                avx512::row(
+                    u, bias, cin, cout, input, lay, pre, g, ptrs, padded, ty, relu, want_stats,
+                );
+            }
         };
         #[cfg(not(target_arch = "x86_64"))]
         let _ = (ty0, ty1, slot, &ptrs, relu, want_stats);
@@ -271,6 +302,175 @@ pub(crate) fn forward(
                 .sum();
         }
     }
+}
+
+/// What a stage of a fused chain ([`forward_chain`]) adds before its last ReLU.
+#[derive(Copy, Clone, Debug)]
+pub(crate) enum Skip<'a> {
+    /// Nothing: the stage is `ReLU(conv + bias)`.
+    None,
+    /// The chain's input (which then has the stage's output shape).
+    Input,
+    /// A plane of the stage's output shape.
+    Plane(&'a [f32]),
+    /// The output of stage `j`, at most two stages before this one (it lives in a row ring).
+    Stage(usize),
+}
+
+/// One convolution of a fused chain: Winograd weights (`transform_weights`), bias, channels and
+/// what it adds: the stage is `ReLU(conv + bias)`, or `ReLU(skip + ReLU(conv + bias))`.
+#[derive(Copy, Clone, Debug)]
+pub(crate) struct Stage<'a> {
+    pub u: &'a [f32],
+    pub bias: &'a [f32],
+    pub cin: usize,
+    pub cout: usize,
+    pub skip: Skip<'a>,
+}
+
+/// Tile rows a chain's row ring holds: stage `k + 1` reads three tile rows of stage `k`'s
+/// output (rows `4t − 1 ..= 4t + 4`), and a skip two stages later reads the oldest of them.
+const RING_TILES: usize = 3;
+
+fn ring_layout(g: &Geom) -> Layout {
+    Layout {
+        chan: 4 * RING_TILES * g.w,
+        ring: 4 * RING_TILES,
+    }
+}
+
+/// Floats of one thread's scratch for a chain: one Winograd slot for the widest input and a row
+/// ring for every stage but the last.
+fn chain_slot_len(stages: &[Stage], g: &Geom) -> usize {
+    let cin = stages.iter().map(|s| s.cin).max().unwrap_or(0);
+    let rings: usize = stages
+        .iter()
+        .take(stages.len().saturating_sub(1))
+        .map(|s| s.cout * ring_layout(g).chan)
+        .sum();
+    slot_len(cin, g) + rings
+}
+
+/// Scratch floats for [`forward_chain`] with `slots` threads.
+pub(crate) fn chain_scratch_len(stages: &[Stage], g: &Geom, slots: usize) -> usize {
+    slots.max(1) * chain_slot_len(stages, g)
+}
+
+/// A chain of stride-1, padding-1 Winograd convolutions (`[cin][h][w]` → `[cout][h][w]` each),
+/// every one ending in a ReLU and optionally a residual ([`Skip`]), fused by tile rows: stage
+/// `k` computes tile row `t` right after stage `k − 1` computed tile row `t + 1`, into a row ring
+/// of three tile rows per thread, so the intermediate activations stay in L2 instead of
+/// streaming whole planes through memory between the layers (the encoders' residual layers
+/// without normalisation: inet). Each output is computed by the same arithmetic as the stages
+/// run one at a time ([`forward`]), so the result is bit for bit the same. Threads split the
+/// last stage's tile rows; each recomputes the ≤ `stages − 1` tile rows of intermediate
+/// outputs on its edges that its neighbour also computes.
+///
+/// # Panics
+/// If the shapes do not chain, a buffer is too short, a skip reaches more than two stages back,
+/// or the CPU lacks AVX-512F (the caller checks [`super::fastmath::simd`]).
+pub(crate) fn forward_chain(
+    stages: &[Stage],
+    input: &[f32],
+    g: &Geom,
+    out: &mut [f32],
+    scratch: &mut [f32],
+    threads: Threads,
+) {
+    assert!(super::fastmath::simd() >= super::fastmath::Simd::Avx512);
+    assert!(!stages.is_empty() && g.ho == g.h && g.wo == g.w && g.pad == 1);
+    let plane = g.h * g.w;
+    assert!(input.len() >= stages[0].cin * plane);
+    for (k, st) in stages.iter().enumerate() {
+        assert!(st.u.len() == XI * st.cin * st.cout && st.bias.len() == st.cout);
+        assert!(st.cout.is_multiple_of(8) && (k == 0 || st.cin == stages[k - 1].cout));
+        match st.skip {
+            Skip::None => {}
+            Skip::Input => assert!(stages[0].cin == st.cout),
+            Skip::Plane(p) => assert!(p.len() >= st.cout * plane),
+            Skip::Stage(j) => assert!(j < k && k - j <= 2 && stages[j].cout == st.cout),
+        }
+    }
+    let last = stages.len() - 1;
+    assert!(out.len() >= stages[last].cout * plane);
+    let nslots = slots(threads);
+    let per_slot = chain_slot_len(stages, g);
+    assert!(scratch.len() >= nslots * per_slot);
+    let work_len = slot_len(stages.iter().map(|s| s.cin).max().unwrap_or(0), g);
+    let ring = ring_layout(g);
+    let whole = Layout::plane(g.h, g.w);
+    let ptrs0 = Ptrs {
+        out: out.as_mut_ptr(),
+        out_lay: whole,
+        skip: std::ptr::null(),
+        skip_lay: whole,
+        rowstats: std::ptr::null_mut(),
+        slots: scratch.as_mut_ptr(),
+    };
+    let run = |t0: usize, t1: usize, slot: usize| {
+        // The whole `Ptrs` (it is `Sync`), not its raw-pointer fields one by one.
+        let ptrs0: Ptrs = ptrs0;
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: AVX-512F asserted. Slot `slot < nslots` owns `per_slot` floats of `scratch`:
+        // its Winograd work area, then one ring per stage but the last, all disjoint; this call
+        // writes only its own slot and tile rows `t0..t1` of `out`. Each ring is read (as the
+        // next stage's input or a later skip) only for tile rows this call wrote into it
+        // earlier, and never while the same stage writes it (the rings of different stages are
+        // disjoint, and the input slice and the written ring always belong to different
+        // stages).
+        unsafe {
+            let base = ptrs0.slots.add(slot * per_slot);
+            let work = std::slice::from_raw_parts_mut(base, work_len);
+            let mut rings = [std::ptr::null_mut::<f32>(); 8];
+            assert!(stages.len() <= rings.len() + 1);
+            let mut off = work_len;
+            for (k, st) in stages.iter().take(last).enumerate() {
+                rings[k] = base.add(off);
+                off += st.cout * ring.chan;
+            }
+            let (t0, t1, nty) = (t0 as isize, t1 as isize, g.nty as isize);
+            for i in t0 - last as isize..t1 + last as isize {
+                for (k, st) in stages.iter().enumerate() {
+                    let t = i - k as isize;
+                    let ext = (last - k) as isize;
+                    if t < (t0 - ext).max(0) || t >= (t1 + ext).min(nty) {
+                        continue;
+                    }
+                    let (inp, lay): (&[f32], Layout) = if k == 0 {
+                        (input, whole)
+                    } else {
+                        let r = rings[k - 1];
+                        (std::slice::from_raw_parts(r, st.cin * ring.chan), ring)
+                    };
+                    let (o, out_lay) = if k == last {
+                        (ptrs0.out, whole)
+                    } else {
+                        (rings[k], ring)
+                    };
+                    let (skip, skip_lay) = match st.skip {
+                        Skip::None => (std::ptr::null(), whole),
+                        Skip::Input => (input.as_ptr(), whole),
+                        Skip::Plane(p) => (p.as_ptr(), whole),
+                        Skip::Stage(j) => (rings[j].cast_const(), ring),
+                    };
+                    let ptrs = Ptrs {
+                        out: o,
+                        out_lay,
+                        skip,
+                        skip_lay,
+                        ..ptrs0
+                    };
+                    avx512::row(
+                        st.u, st.bias, st.cin, st.cout, inp, lay, None, g, ptrs, work, t as usize,
+                        true, false,
+                    );
+                }
+            }
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (t0, t1, slot, &ptrs0, work_len, ring, whole);
+    };
+    par_slots(0, g.nty, 0, nslots, threads.par(), &run);
 }
 
 /// Splits tile rows `y0..y1` and scratch slots `s0..s1` in halves while there are threads and
@@ -298,7 +498,7 @@ fn par_slots(
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
-    use super::{ChannelStats, Geom, MB_STRIDE, NT, Ptrs, XI, slot_len, v_stride};
+    use super::{ChannelStats, Geom, Layout, MB_STRIDE, NT, Ptrs, XI, slot_len, v_stride};
     use std::arch::x86_64::*;
 
     /// `Bᵀ d` for one column of six vectors.
@@ -360,20 +560,22 @@ mod avx512 {
         unsafe { _mm512_loadu_si512(v.as_ptr().cast()) }
     }
 
-    /// Copies the six input rows of tile row `ty` (`[cin][h][w]`) into the padded, phase-split
-    /// buffer: padded row `Y = 4·ty + r`, column `X = 4q + p` (input row `Y − pad`, column
-    /// `X − pad`) at `((c·6 + r)·4 + p)·q_len + q`; zero outside the input. With `pre`, values
-    /// are instance-normalised and ReLU'd on the way.
+    /// Copies the six input rows of tile row `ty` (`[cin][h][w]` as `lay` places them) into the
+    /// padded, phase-split buffer: padded row `Y = 4·ty + r`, column `X = 4q + p` (input row
+    /// `Y − pad`, column `X − pad`) at `((c·6 + r)·4 + p)·q_len + q`; zero outside the input.
+    /// With `pre`, values are instance-normalised and ReLU'd on the way.
     #[target_feature(enable = "avx512f")]
     fn pad_deinterleave(
         input: &[f32],
+        lay: Layout,
         cin: usize,
         g: &Geom,
         pre: Option<&ChannelStats>,
         ty: usize,
         padded: &mut [f32],
     ) {
-        assert!(input.len() >= cin * g.h * g.w && padded.len() >= cin * g.band());
+        assert!(cin > 0 && padded.len() >= cin * g.band());
+        assert!(input.len() >= lay.row(cin - 1, g.h.min(lay.ring) - 1, g.w) + g.w);
         // Step 1 (within pairs of vectors): phases 0 | 1 and 2 | 3 of 32 columns.
         let e01 = idx([0, 4, 8, 12, 16, 20, 24, 28, 1, 5, 9, 13, 17, 21, 25, 29]);
         let e23 = idx([2, 6, 10, 14, 18, 22, 26, 30, 3, 7, 11, 15, 19, 23, 27, 31]);
@@ -395,11 +597,12 @@ mod avx512 {
             let (mv, rv) = (_mm512_set1_ps(mean), _mm512_set1_ps(rstd));
             // The next tile row's four new input rows of this channel, towards L2: 6·cin short
             // row streams are too many for the hardware prefetcher, and the input planes are
-            // far larger than L2.
+            // far larger than L2. (A row ring is in cache already, and its next rows are not
+            // computed yet.)
             let y_next = (4 * ty + 6) as isize - g.pad as isize;
             let (y_lo, y_hi) = (y_next.max(0), (y_next + 4).min(g.h as isize));
-            if y_lo < y_hi {
-                let rows = &input[(c * g.h + y_lo as usize) * g.w..(c * g.h + y_hi as usize) * g.w];
+            if y_lo < y_hi && lay.ring >= g.h {
+                let rows = &input[lay.row(c, y_lo as usize, g.w)..lay.row(c, y_hi as usize, g.w)];
                 for line in (0..rows.len()).step_by(16) {
                     // SAFETY: `line` indexes inside `rows`; a prefetch has no other effect.
                     unsafe { _mm_prefetch::<_MM_HINT_T1>(rows.as_ptr().add(line).cast()) };
@@ -412,7 +615,7 @@ mod avx512 {
                     dst.fill(0.0);
                     continue;
                 }
-                let src = &input[(c * g.h + y as usize) * g.w..][..g.w];
+                let src = &input[lay.row(c, y as usize, g.w)..][..g.w];
                 let dst = dst.as_mut_ptr();
                 for q0 in (0..q).step_by(16) {
                     let mut a = [zero; 4];
@@ -453,39 +656,53 @@ mod avx512 {
         }
     }
 
-    /// Tile rows `ty0..ty1`: input transform, GEMMs and output transform per group of tiles.
+    /// The whole scratch slot `slot` (`slot_len(cin, g)` floats: the padded rows, then the
+    /// transformed input, then the products).
     ///
     /// # Safety
-    /// AVX-512F must be available; the buffers behind `ptrs` are sized as `forward` asserts,
-    /// `slot` is a valid slot and no other call works on tile rows `ty0..ty1` or this slot.
+    /// The slot memory behind `ptrs` must hold `slot + 1` slots of `slot_len(cin, g)` floats,
+    /// and no other call may use this slot while the slice lives.
+    pub(super) unsafe fn slot_padded<'a>(
+        ptrs: Ptrs,
+        slot: usize,
+        cin: usize,
+        g: &Geom,
+    ) -> &'a mut [f32] {
+        let n = slot_len(cin, g);
+        // SAFETY: the caller's contract.
+        unsafe { std::slice::from_raw_parts_mut(ptrs.slots.add(slot * n), n) }
+    }
+
+    /// Tile row `ty`: input transform, GEMMs and output transform per group of tiles, with
+    /// `slot` (from [`slot_padded`]) as scratch.
+    ///
+    /// # Safety
+    /// AVX-512F must be available; `out` and `skip` behind `ptrs` hold tile row `ty` as their
+    /// layouts place it, and no other call writes that tile row of `out` or of the row stats.
     #[target_feature(enable = "avx512f")]
     #[allow(clippy::too_many_arguments)]
-    pub(super) unsafe fn rows(
+    pub(super) unsafe fn row(
         u: &[f32],
         bias: &[f32],
         cin: usize,
         cout: usize,
         input: &[f32],
+        lay: Layout,
         pre: Option<&ChannelStats>,
         g: &Geom,
         ptrs: Ptrs,
-        slot: usize,
-        ty0: usize,
-        ty1: usize,
+        slot: &mut [f32],
+        ty: usize,
         relu: bool,
         stats: bool,
     ) {
-        // SAFETY: slot memory is `slot_len(cin, g)` floats per slot (caller's contract): the
-        // padded rows, then the transformed input, then the products.
-        let padded = unsafe {
-            std::slice::from_raw_parts_mut(ptrs.slots.add(slot * slot_len(cin, g)), cin * g.band())
-        };
-        // SAFETY: as above.
-        let v = unsafe { padded.as_mut_ptr().add(cin * g.band()) };
-        // SAFETY: as above.
+        assert!(slot.len() >= slot_len(cin, g));
+        let (padded, rest) = slot.split_at_mut(cin * g.band());
+        let v = rest.as_mut_ptr();
+        // SAFETY: `rest` holds the transformed input (XI·v_stride) and then the products.
         let mb = unsafe { v.add(XI * v_stride(cin)) };
-        for ty in ty0..ty1 {
-            pad_deinterleave(input, cin, g, pre, ty, padded);
+        {
+            pad_deinterleave(input, lay, cin, g, pre, ty, padded);
             let padded: &[f32] = padded;
             if stats {
                 for o in 0..cout {
@@ -644,7 +861,7 @@ mod avx512 {
                         ];
                         // SAFETY: row (ch, oy) of `out` ([cout][ho][wo]); only lanes with
                         // x < wo are stored.
-                        let dst = unsafe { ptrs.out.add((ch * ho + oy) * wo) };
+                        let dst = unsafe { ptrs.out.add(ptrs.out_lay.row(ch, oy, wo)) };
                         for (z, r) in row.iter().enumerate() {
                             let x0 = xbase + 16 * z;
                             if x0 >= wo {
@@ -658,7 +875,7 @@ mod avx512 {
                                 let sk = unsafe {
                                     _mm512_maskz_loadu_ps(
                                         m,
-                                        ptrs.skip.add((ch * ho + oy) * wo + x0),
+                                        ptrs.skip.add(ptrs.skip_lay.row(ch, oy, wo) + x0),
                                     )
                                 };
                                 r = _mm512_max_ps(_mm512_add_ps(r, sk), zero);
@@ -953,6 +1170,95 @@ mod tests {
                         "case {n} out {i}: {} vs {want} (bound {tol:e})",
                         y[i]
                     );
+                }
+            }
+        }
+    }
+
+    /// The fused chains of the encoders without norm (layer1: four convolutions with two
+    /// residual ends; layer2's three with a shortcut plane) give the layer-by-layer Winograd
+    /// result bit for bit, on one thread and split across threads (whose edges recompute the
+    /// intermediate tile rows), with tile remainders in both directions.
+    #[test]
+    fn fused_chain_is_the_layer_by_layer_winograd_bit_for_bit() {
+        use super::{Geom, Skip, chain_scratch_len, forward_chain, slots};
+        if super::super::fastmath::simd() < super::super::fastmath::Simd::Avx512 {
+            eprintln!("winograd test skipped: this CPU (or SDEVO_SIMD) has no AVX-512");
+            return;
+        }
+        for (n, &(c, h, w)) in [(16, 9, 37), (32, 26, 70), (64, 30, 160), (16, 3, 18)]
+            .iter()
+            .enumerate()
+        {
+            let convs: Vec<Conv2d> = (0..4)
+                .map(|k| random_conv(c, c, 3, 1, 1, 300 + 10 * n as u32 + k))
+                .collect();
+            let x = values(c * h * w, 70 + n as u64);
+            let shortcut = values(c * h * w, 80 + n as u64);
+            let plane = c * h * w;
+            let g = Geom::new(h, w, 1).unwrap();
+            let mut st = ChannelStats::default();
+            let mut layer = |conv: &Conv2d, inp: &[f32], skip: Option<&[f32]>| {
+                let th = Threads::Single;
+                let mut scratch = vec![0.0; conv.scratch_len_if(h, w, th, true)];
+                let mut y = vec![f32::NAN; plane];
+                match skip {
+                    Some(s) => {
+                        assert!(conv.forward_residual(inp, h, w, s, &mut y, &mut scratch, th))
+                    }
+                    None => conv.forward_if(
+                        inp,
+                        h,
+                        w,
+                        None,
+                        &mut y,
+                        &mut scratch,
+                        Epilogue::BiasRelu,
+                        &mut st,
+                        th,
+                        true,
+                    ),
+                }
+                y
+            };
+            if !super::winograd_enabled() {
+                eprintln!("winograd switched off (SDEVO_WINOGRAD): chain test skipped");
+                return;
+            }
+            // layer1: x → a → b = ReLU(x + ReLU(conv(a))) → c → ReLU(b + ReLU(conv(c))).
+            let a = layer(&convs[0], &x, None);
+            let b = layer(&convs[1], &a, Some(&x));
+            let cc = layer(&convs[2], &b, None);
+            let want1 = layer(&convs[3], &cc, Some(&b));
+            // layer2: x → ReLU(shortcut + ReLU(conv(x))) = a2 → b2 → ReLU(a2 + ReLU(conv(b2))).
+            let a2 = layer(&convs[0], &x, Some(&shortcut));
+            let b2 = layer(&convs[1], &a2, None);
+            let want2 = layer(&convs[2], &b2, Some(&a2));
+            for threads in [Threads::Single, Threads::All] {
+                let l1 = [
+                    convs[0].stage(Skip::None),
+                    convs[1].stage(Skip::Input),
+                    convs[2].stage(Skip::None),
+                    convs[3].stage(Skip::Stage(1)),
+                ];
+                let l2 = [
+                    convs[0].stage(Skip::Plane(&shortcut)),
+                    convs[1].stage(Skip::None),
+                    convs[2].stage(Skip::Stage(0)),
+                ];
+                for (stages, want) in [(&l1[..], &want1), (&l2[..], &want2)] {
+                    let mut scratch = vec![f32::NAN; chain_scratch_len(stages, &g, slots(threads))];
+                    let mut y = vec![f32::NAN; plane];
+                    forward_chain(stages, &x, &g, &mut y, &mut scratch, threads);
+                    for i in 0..plane {
+                        assert!(
+                            y[i].to_bits() == want[i].to_bits(),
+                            "case {n}, {} stages, {threads:?}: out {i}: {} vs {}",
+                            stages.len(),
+                            y[i],
+                            want[i]
+                        );
+                    }
                 }
             }
         }
