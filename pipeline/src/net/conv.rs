@@ -1021,6 +1021,18 @@ mod wide {
         // Rows outermost: the `cin·k` input rows of one output row (≤ ~130 KB) stay in L2
         // while all channel passes read them.
         for oy in y0..y1 {
+            // The next output row's new input row of every channel, towards L2: with many
+            // channels (the 128 phase channels of a stride-2 3×3) these are too many short
+            // streams for the hardware prefetcher.
+            if oy + conv.k < hp {
+                for c in 0..conv.cin {
+                    let row = (c * hp + oy + conv.k) * wp;
+                    for x in (0..wp).step_by(16) {
+                        // SAFETY: inside `padded` (row < cin·hp); a prefetch has no other effect.
+                        unsafe { _mm_prefetch::<_MM_HINT_T1>(inp.add(row + x).cast()) };
+                    }
+                }
+            }
             for pass in 0..conv.cout / 8 {
                 let wts = conv.packed8[pass * kk * 8..(pass + 1) * kk * 8].as_ptr();
                 let bias = &conv.bias[pass * 8..pass * 8 + 8];
