@@ -92,8 +92,44 @@ impl VoxelGrid {
         }
     }
 
+    /// One event's trilinear splat. Events whose eight neighbours all lie inside the grid (nearly
+    /// all) take a straight-line path: `floor` as a truncation (equal for the non-negative
+    /// coordinates it admits, and no libm call), no per-neighbour test; the weights and the
+    /// order of the additions are those of the general path, so the cells are bit-identical.
     #[inline]
     fn splat(&mut self, x: f32, y: f32, tau: f32, p: f32) {
+        let (w, h) = (self.width, self.height);
+        // `!(v < 0)` also rejects NaN; the upper bounds reject ±∞.
+        if x >= 0.0
+            && y >= 0.0
+            && tau >= 0.0
+            && x < (w - 1) as f32
+            && y < (h - 1) as f32
+            && tau < (BINS - 1) as f32
+        {
+            let (x0, y0, b0) = (x as usize, y as usize, tau as usize);
+            if x0 + 1 < w && y0 + 1 < h && b0 + 1 < BINS {
+                let (fx, fy, fb) = (x - x0 as f32, y - y0 as f32, tau - b0 as f32);
+                let (wx, wy, wb) = ([1.0 - fx, fx], [1.0 - fy, fy], [1.0 - fb, fb]);
+                let plane = w * h;
+                let base = (b0 * h + y0) * w + x0;
+                let cells = &mut self.cells[base..base + plane + w + 2];
+                for (db, &wb) in wb.iter().enumerate() {
+                    for (dy, &wy) in wy.iter().enumerate() {
+                        let row = db * plane + dy * w;
+                        cells[row] += p * wx[0] * wy * wb;
+                        cells[row + 1] += p * wx[1] * wy * wb;
+                    }
+                }
+                return;
+            }
+        }
+        self.splat_general(x, y, tau, p);
+    }
+
+    /// The splat with every neighbour tested (events at the borders, off the grid, non-finite).
+    #[inline(never)]
+    fn splat_general(&mut self, x: f32, y: f32, tau: f32, p: f32) {
         if !(x.is_finite() && y.is_finite() && tau.is_finite()) {
             return;
         }
@@ -161,13 +197,14 @@ impl VoxelGrid {
 /// `σ` is 0 (all non-zero entries equal) the division gives non-finite values exactly as the
 /// reference would; callers that care check [`NormStats::std`].
 pub fn normalize_std(cells: &mut [f32]) -> NormStats {
+    // Without a branch: adding a zero entry (+0 or −0, and its square) leaves the f32 sums as
+    // they are (a sum of non-zero terms is never −0), so the sums are the non-zero entries' ones,
+    // in the same order, bit for bit; the unpredictable branch on a sparse grid cost more.
     let (mut sum, mut sq, mut n) = (0.0f32, 0.0f32, 0usize);
     for &v in cells.iter() {
-        if v != 0.0 {
-            sum += v;
-            sq += v * v;
-            n += 1;
-        }
+        sum += v;
+        sq += v * v;
+        n += usize::from(v != 0.0);
     }
     if n == 0 {
         return NormStats {
@@ -179,10 +216,10 @@ pub fn normalize_std(cells: &mut [f32]) -> NormStats {
     let mean = sum / n as f32;
     let var = sq / n as f32 - mean * mean;
     let std = var.max(0.0).sqrt();
+    // A select instead of a branch (vectorises); zeros keep their bits.
     for v in cells.iter_mut() {
-        if *v != 0.0 {
-            *v = (*v - mean) / std;
-        }
+        let z = (*v - mean) / std;
+        *v = if *v != 0.0 { z } else { *v };
     }
     NormStats {
         nonzero: n,
@@ -283,7 +320,100 @@ mod tests {
         assert_eq!(g.data()[5], 0.0);
     }
 
+    /// The splat and normalisation as first written (a test every neighbour, branches on zero):
+    /// the reference the fast paths must match bit for bit.
+    fn reference_grid(events: &[RectifiedEvent], w: usize, h: usize, duration_us: i64) -> Vec<f32> {
+        let mut cells = vec![0.0f32; BINS * w * h];
+        let Some(first) = events.first() else {
+            return cells;
+        };
+        let scale = 4.0 / duration_us.max(1) as f64;
+        for ev in events {
+            let tau = ((ev.t() - first.t()) as f64 * scale) as f32;
+            let (x, y, p) = (ev.x, ev.y, ev.sign());
+            if !(x.is_finite() && y.is_finite() && tau.is_finite()) {
+                continue;
+            }
+            let (x0, y0, b0) = (x.floor(), y.floor(), tau.floor());
+            let (fx, fy, fb) = (x - x0, y - y0, tau - b0);
+            let (x0, y0, b0) = (x0 as i64, y0 as i64, b0 as i64);
+            for (db, wb) in [(0, 1.0 - fb), (1, fb)] {
+                for (dy, wy) in [(0, 1.0 - fy), (1, fy)] {
+                    for (dx, wx) in [(0, 1.0 - fx), (1, fx)] {
+                        let (b, yy, xx) = (b0 + db, y0 + dy, x0 + dx);
+                        if (0..BINS as i64).contains(&b)
+                            && (0..h as i64).contains(&yy)
+                            && (0..w as i64).contains(&xx)
+                        {
+                            cells[(b as usize * h + yy as usize) * w + xx as usize] +=
+                                p * wx * wy * wb;
+                        }
+                    }
+                }
+            }
+        }
+        cells
+    }
+
+    fn reference_normalize(cells: &mut [f32]) -> (usize, f32, f32) {
+        let (mut sum, mut sq, mut n) = (0.0f32, 0.0f32, 0usize);
+        for &v in cells.iter() {
+            if v != 0.0 {
+                sum += v;
+                sq += v * v;
+                n += 1;
+            }
+        }
+        if n == 0 {
+            return (0, 0.0, 0.0);
+        }
+        let mean = sum / n as f32;
+        let std = (sq / n as f32 - mean * mean).max(0.0).sqrt();
+        for v in cells.iter_mut() {
+            if *v != 0.0 {
+                *v = (*v - mean) / std;
+            }
+        }
+        (n, mean, std)
+    }
+
+    fn bits(v: &[f32]) -> Vec<u32> {
+        v.iter().map(|x| x.to_bits()).collect()
+    }
+
     proptest! {
+        /// Events inside, on the borders of and outside the grid (and non-finite ones), times
+        /// past the last bin: the fast splat and the branch-free normalisation give the reference's
+        /// cells bit for bit.
+        #[test]
+        fn fast_splat_and_normalisation_match_the_reference_bit_for_bit(
+            evs in proptest::collection::vec(
+                (0i64..60_000, -2.0f32..34.0, -2.0f32..26.0, any::<bool>(), 0u8..40), 1..400)
+        ) {
+            let mut evs: Vec<_> = evs
+                .into_iter()
+                .map(|(t, x, y, p, k)| match k {
+                    0 => ev(t, f32::NAN, y, p),
+                    1 => ev(t, f32::INFINITY, y, p),
+                    2 => ev(t, x.round(), y.round(), p),
+                    3 => ev(t, 31.0, 23.0, p),
+                    4 => ev(t, -0.0, 0.0, p),
+                    _ => ev(t, x, y, p),
+                })
+                .collect();
+            evs.sort_by_key(|e| e.t());
+            let (w, h) = (32, 24);
+            let mut g = VoxelGrid::new(w, h);
+            g.rebuild(&evs, 50_000, 0);
+            let mut want = reference_grid(&evs, w, h, 50_000);
+            prop_assert_eq!(bits(g.data()), bits(&want));
+            let s = g.normalize_std();
+            let (n, mean, std) = reference_normalize(&mut want);
+            prop_assert_eq!((s.nonzero, s.mean.to_bits(), s.std.to_bits()),
+                (n, mean.to_bits(), std.to_bits()));
+            prop_assert_eq!(bits(g.data()), bits(&want));
+        }
+
         #[test]
         fn voxel_sum_is_net_polarity_inside_the_image(
             evs in proptest::collection::vec((0i64..49_000, 1.0f32..30.0, 1.0f32..20.0, any::<bool>()), 0..300)

@@ -11,7 +11,8 @@
 //! feature grid), integer `k` = centre of feature pixel `k`.
 //!
 //! Call order per frame: [`FrontEnd::encode_left`] (always), [`FrontEnd::encode_right`] (only if
-//! the frame is kept), then any number of [`FrontEnd::update`], [`FrontEnd::stereo_scores`] (or
+//! the frame is kept), or both at once in [`FrontEnd::encode_stereo`] (when the frame will be
+//! kept, or speculatively where [`FrontEnd::parallel_stereo`]), then any number of [`FrontEnd::update`], [`FrontEnd::stereo_scores`] (or
 //! [`FrontEnd::stereo_best`]), [`FrontEnd::stereo_refine`] and [`FrontEnd::remap_states`] calls.
 //! Implementations: [`DevoFrontEnd`] here, the GPU backend, and the ground-truth oracle of the
 //! root package's tests.
@@ -177,6 +178,31 @@ pub trait FrontEnd {
 
     /// Encodes the right voxel grid of the frame in `slot` (matching features only).
     fn encode_right(&mut self, slot: u32, voxels: &[f32]) -> Result<(), FrontEndError>;
+
+    /// Both grids of the frame in `slot` at once: the same features and centres as
+    /// [`FrontEnd::encode_left`] then [`FrontEnd::encode_right`] (what the default does), in
+    /// whatever order or concurrency the implementation likes. The tracker calls it instead of
+    /// the two when the frame will be kept, and also for a motion-probe frame when
+    /// [`FrontEnd::parallel_stereo`] says the right pass costs no wall time.
+    fn encode_stereo(
+        &mut self,
+        slot: u32,
+        t_us: i64,
+        left: &[f32],
+        right: &[f32],
+        centres: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        self.encode_left(slot, t_us, left, centres)?;
+        self.encode_right(slot, right)
+    }
+
+    /// True when [`FrontEnd::encode_stereo`] runs the right pass beside the left one (on another
+    /// core), so encoding the right grid of a frame that the motion probe may still reject costs
+    /// little wall time. Default: false (the tracker then encodes a probe frame's right grid only
+    /// once the frame is kept).
+    fn parallel_stereo(&self) -> bool {
+        false
+    }
 
     /// Rebuilds state set `set` from a new-from-old row map: afterwards it has `map.len()` rows
     /// and row `w` holds what row `map[w]` held before, or zeros where `map[w]` is
@@ -388,6 +414,9 @@ pub struct DevoFrontEnd {
     voxel_size: Option<(usize, usize)>,
     grid: FeatureGrid,
     frame: FrameScratch,
+    /// Single-threaded scratch of the two halves of [`FrontEnd::encode_stereo`] with
+    /// [`Threads::All`] (left fnet + scorer, inet + right fnet).
+    halves: [FrameScratch; 2],
     feats: FrameFeatures,
     right_fmap: Vec<f32>,
     selector: PatchSelector,
@@ -425,6 +454,10 @@ impl DevoFrontEnd {
                 hidden_dim: dim,
             },
             frame: FrameScratch::new(threads),
+            halves: [
+                FrameScratch::new(Threads::Single),
+                FrameScratch::new(Threads::Single),
+            ],
             feats: FrameFeatures::default(),
             right_fmap: Vec::new(),
             selector: PatchSelector::new(),
@@ -453,6 +486,103 @@ impl DevoFrontEnd {
     /// The recurrent states this front end keeps for the tracker (tests and diagnostics).
     pub fn states(&self) -> &HostStates {
         &self.states
+    }
+
+    /// The left frame's per-slot outputs once `self.feats` holds its features and `centres` its
+    /// patch centres: matching patches (`gmap`) and context vectors (`imap`) of slot `s`.
+    fn store_left_patches(&mut self, s: usize, centres: &[[f32; 2]]) {
+        let m = self.m;
+        let dims = self.net.dims();
+        let (c, d) = (dims.dim_fnet, dims.dim_inet);
+        let f = &self.feats;
+        patchify(
+            &f.fmap,
+            c,
+            f.h,
+            f.w,
+            &centres[..m],
+            1,
+            true,
+            &mut self.gmap[s * m * 9 * c..(s + 1) * m * 9 * c],
+        );
+        patchify(
+            &f.imap,
+            d,
+            f.h,
+            f.w,
+            &centres[..m],
+            0,
+            true,
+            &mut self.imap[s * m * d..(s + 1) * m * d],
+        );
+    }
+
+    /// [`FrontEnd::encode_stereo`] on two cores: one half runs the left fnet (and builds the left
+    /// pyramid), the scorer and patch selection, the other inet and the right fnet (and the right
+    /// pyramid), each half single-threaded; then the patches are cut out. Every output is what
+    /// the serial calls give, bit for bit (the same kernels on the same inputs, one thread each).
+    fn encode_stereo_parallel(
+        &mut self,
+        s: usize,
+        left: &[f32],
+        right: &[f32],
+        centres: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        let m = self.m;
+        let (vh, vw) = self.voxel_size.ok_or_else(|| {
+            FrontEndError::Other("encode_stereo called before prepare".to_string())
+        })?;
+        let too_small = NetError::InputTooSmall { h: vh, w: vw };
+        let (fh, fw) = self.net.feature_size(vh, vw).ok_or(too_small.clone())?;
+        let (sh, sw) = self.net.score_size(vh, vw).ok_or(too_small)?;
+        if centres.len() < m {
+            return Err(FrontEndError::Other(format!(
+                "encode_stereo: {} centres given for {m} patches",
+                centres.len()
+            )));
+        }
+        let slots = self.slots.len();
+        let SlotFeatures {
+            left: left_pyr,
+            right: right_pyr,
+        } = self.slots.get_mut(s).ok_or_else(|| {
+            FrontEndError::Other(format!("feature slot {s} of {slots} asked for"))
+        })?;
+        let net = &self.net;
+        let [sa, sb] = &mut self.halves;
+        let FrameFeatures {
+            fmap, imap, scores, ..
+        } = &mut self.feats;
+        let (selector, rng) = (&mut self.selector, &mut self.rng);
+        let right_fmap = &mut self.right_fmap;
+        let mut ra: Result<(), FrontEndError> = Ok(());
+        let mut rb: Result<(), FrontEndError> = Ok(());
+        crate::join(
+            true,
+            || {
+                ra = (|| {
+                    net.run_fnet(left, vh, vw, sa, fmap)?;
+                    left_pyr.build(fmap);
+                    net.run_scorer(left, vh, vw, sa, scores)?;
+                    selector.select(scores, sh, sw, m, rng, &mut centres[..m])?;
+                    Ok(())
+                })();
+            },
+            || {
+                rb = (|| {
+                    net.run_inet(left, vh, vw, sb, imap)?;
+                    net.run_fnet(right, vh, vw, sb, right_fmap)?;
+                    right_pyr.build(right_fmap);
+                    Ok(())
+                })();
+            },
+        );
+        ra?;
+        rb?;
+        let f = &mut self.feats;
+        (f.h, f.w, f.sh, f.sw) = (fh, fw, sh, sw);
+        self.store_left_patches(s, centres);
+        Ok(())
     }
 
     fn grow_edges(&mut self, e: usize) {
@@ -574,7 +704,6 @@ impl FrontEnd for DevoFrontEnd {
         centres: &mut [[f32; 2]],
     ) -> Result<(), FrontEndError> {
         let (m, s) = (self.m, slot as usize);
-        let dims = self.net.dims();
         let (vh, vw) = self
             .voxel_size
             .ok_or_else(|| FrontEndError::Other("encode_left called before prepare".to_string()))?;
@@ -583,29 +712,8 @@ impl FrontEnd for DevoFrontEnd {
         let f = &self.feats;
         self.selector
             .select(&f.scores, f.sh, f.sw, m, &mut self.rng, &mut centres[..m])?;
-        let c = dims.dim_fnet;
-        let d = dims.dim_inet;
-        patchify(
-            &f.fmap,
-            c,
-            f.h,
-            f.w,
-            &centres[..m],
-            1,
-            true,
-            &mut self.gmap[s * m * 9 * c..(s + 1) * m * 9 * c],
-        );
-        patchify(
-            &f.imap,
-            d,
-            f.h,
-            f.w,
-            &centres[..m],
-            0,
-            true,
-            &mut self.imap[s * m * d..(s + 1) * m * d],
-        );
-        self.slots[s].left.build(&f.fmap);
+        self.store_left_patches(s, centres);
+        self.slots[s].left.build(&self.feats.fmap);
         Ok(())
     }
 
@@ -617,6 +725,28 @@ impl FrontEnd for DevoFrontEnd {
             .run_fnet(voxels, vh, vw, &mut self.frame, &mut self.right_fmap)?;
         self.slots[slot as usize].right.build(&self.right_fmap);
         Ok(())
+    }
+
+    fn encode_stereo(
+        &mut self,
+        slot: u32,
+        t_us: i64,
+        left: &[f32],
+        right: &[f32],
+        centres: &mut [[f32; 2]],
+    ) -> Result<(), FrontEndError> {
+        if self.parallel_stereo() {
+            self.encode_stereo_parallel(slot as usize, left, right, centres)
+        } else {
+            self.encode_left(slot, t_us, left, centres)?;
+            self.encode_right(slot, right)
+        }
+    }
+
+    /// With [`Threads::All`] on more than one core.
+    fn parallel_stereo(&self) -> bool {
+        self.threads == Threads::All
+            && faer::utils::thread::parallelism_degree(faer::Par::rayon(0)) > 1
     }
 
     fn remap_states(&mut self, set: StateSet, map: &[u32]) -> Result<(), FrontEndError> {
@@ -730,5 +860,80 @@ impl FrontEnd for DevoFrontEnd {
             });
         self.delta_scratch = delta;
         r
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::net::{NetDims, StateDict, Uniforms};
+
+    fn grid(rng: &mut SplitMix64, n: usize) -> Vec<f32> {
+        (0..n)
+            .map(|_| {
+                let u = rng.next_uniform();
+                if u < 0.3 { (u * 8.0 - 1.0) as f32 } else { 0.0 }
+            })
+            .collect()
+    }
+
+    /// The two-core stereo encode (called directly, so it runs even where the pool has one
+    /// thread) stores exactly what the serial left and right passes store, frame after frame.
+    #[test]
+    fn parallel_stereo_encode_matches_the_serial_passes_bit_for_bit() {
+        let lite = NetDims {
+            dim: 16,
+            dim_fnet: 32,
+            dim_inet: 64,
+            ..NetDims::OFFICIAL
+        };
+        let net = DevoNet::from_state_dict(&StateDict::random(lite, 11)).unwrap();
+        let (w, h, m, slots) = (96, 64, 8, 3);
+        let mut serial = DevoFrontEnd::new(net.clone(), Threads::Single, 5);
+        let mut par = DevoFrontEnd::new(net, Threads::All, 5);
+        assert_eq!(
+            serial.prepare(w, h, m, slots).unwrap(),
+            par.prepare(w, h, m, slots).unwrap()
+        );
+        assert!(!serial.parallel_stereo());
+        let mut rng = SplitMix64(9);
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<u32>>();
+        for frame in 0..4u32 {
+            let (l, r) = (grid(&mut rng, 5 * w * h), grid(&mut rng, 5 * w * h));
+            let slot = frame % slots as u32;
+            let (mut cs, mut cp) = (vec![[0.0f32; 2]; m], vec![[0.0f32; 2]; m]);
+            serial.encode_stereo(slot, 0, &l, &r, &mut cs).unwrap();
+            par.encode_stereo_parallel(slot as usize, &l, &r, &mut cp)
+                .unwrap();
+            assert_eq!(cs, cp, "frame {frame}: centres");
+            assert_eq!(bits(&serial.gmap), bits(&par.gmap), "frame {frame}: gmap");
+            assert_eq!(bits(&serial.imap), bits(&par.imap), "frame {frame}: imap");
+            let s = slot as usize;
+            // Debug prints every float in its shortest round-trip form: equal text, equal bits.
+            for (a, b) in [
+                (&serial.slots[s].left, &par.slots[s].left),
+                (&serial.slots[s].right, &par.slots[s].right),
+            ] {
+                assert_eq!(format!("{a:?}"), format!("{b:?}"), "frame {frame}: pyramid");
+            }
+        }
+        // And through the public calls that read them: block-matching scores on the right maps.
+        let patches: Vec<PatchRef> = (0..m as u32)
+            .map(|p| PatchRef {
+                slot: 1,
+                patch: p,
+                frame_id: 1,
+                centre: [10.0 + p as f32, 8.0],
+            })
+            .collect();
+        let offsets = [0.0, 1.5, 3.0];
+        let (mut ss, mut sp) = (vec![0.0; m * 3], vec![1.0; m * 3]);
+        serial.stereo_scores(&patches, &offsets, &mut ss).unwrap();
+        par.stereo_scores(&patches, &offsets, &mut sp).unwrap();
+        assert_eq!(bits(&ss), bits(&sp));
+        // A bad slot is an error, not a panic.
+        let (l, r) = (vec![0.0; 5 * w * h], vec![0.0; 5 * w * h]);
+        let mut c = vec![[0.0f32; 2]; m];
+        assert!(par.encode_stereo_parallel(7, &l, &r, &mut c).is_err());
     }
 }

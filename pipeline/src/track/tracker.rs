@@ -453,15 +453,27 @@ impl<F: FrontEnd> Tracker<F> {
 
     /// Copies and normalises both grids; returns their non-zero counts (normalisation keeps
     /// zeros and non-zeros apart, so this is the raw grids' count too).
+    /// The two grids are done side by side when the front end runs its stereo encode on two
+    /// cores ([`FrontEnd::parallel_stereo`]); each grid's result does not depend on it.
     fn normalise(&mut self, left: &[f32], right: &[f32]) -> (usize, usize) {
-        self.norm_left.copy_from_slice(left);
-        self.norm_right.copy_from_slice(right);
         if self.cfg.norm == "std" {
-            (
-                normalize_std(&mut self.norm_left).nonzero,
-                normalize_std(&mut self.norm_right).nonzero,
-            )
+            let (mut nl, mut nr) = (0, 0);
+            let (dl, dr) = (&mut self.norm_left, &mut self.norm_right);
+            crate::join(
+                self.fe.parallel_stereo(),
+                || {
+                    dl.copy_from_slice(left);
+                    nl = normalize_std(dl).nonzero;
+                },
+                || {
+                    dr.copy_from_slice(right);
+                    nr = normalize_std(dr).nonzero;
+                },
+            );
+            (nl, nr)
         } else {
+            self.norm_left.copy_from_slice(left);
+            self.norm_right.copy_from_slice(right);
             let nonzero = |v: &[f32]| v.iter().filter(|&&x| x != 0.0).count();
             (nonzero(left), nonzero(right))
         }
@@ -524,10 +536,20 @@ impl<F: FrontEnd> Tracker<F> {
                 "no free feature slot (tracker bug)".into(),
             )));
         };
+        // The frame is kept unless the motion probe rejects it (initialisation, not the first
+        // frame); its right grid is encoded with the left one when that is certain, or when the
+        // front end runs the two side by side (the right pass of a rejected frame then only cost
+        // the other core's time), and otherwise once the frame is kept (step 12).
+        let kept = self.kfs.is_empty() || self.initialised;
+        let both = kept || self.fe.parallel_stereo();
         let mut centres = std::mem::take(&mut self.centres);
-        let enc = self
-            .fe
-            .encode_left(slot, t_us, &self.norm_left, &mut centres);
+        let enc = if both {
+            self.fe
+                .encode_stereo(slot, t_us, &self.norm_left, &self.norm_right, &mut centres)
+        } else {
+            self.fe
+                .encode_left(slot, t_us, &self.norm_left, &mut centres)
+        };
         self.centres = centres;
         if let Err(e) = enc {
             self.free_slots.push(slot);
@@ -587,7 +609,7 @@ impl<F: FrontEnd> Tracker<F> {
 
         // Steps 11–12: keep the frame, right pass.
         let t0 = Instant::now();
-        if let Err(e) = self.fe.encode_right(slot, &self.norm_right) {
+        if !both && let Err(e) = self.fe.encode_right(slot, &self.norm_right) {
             self.free_slots.push(slot);
             self.next_frame -= 1;
             return Err(e.into());

@@ -426,6 +426,88 @@ fn runs_end_to_end_on_the_cpu_network_with_random_weights() {
     }
 }
 
+/// The tracker with the two-core front end (`Threads::All`: stereo encode halves side by side,
+/// the right pass of motion-probe frames speculative, both grids normalised in parallel) gives
+/// the trajectory and the frame outcomes of the single-threaded one, bit for bit, with probe
+/// rejections (default threshold) and without.
+#[test]
+fn two_core_tracker_matches_the_single_threaded_one() {
+    use crate::net::{DevoNet, NetDims, StateDict, Threads};
+    use crate::track::frontend::DevoFrontEnd;
+    let lite = NetDims {
+        dim: 16,
+        dim_fnet: 32,
+        dim_inet: 64,
+        ..NetDims::OFFICIAL
+    };
+    let net = DevoNet::from_state_dict(&StateDict::random(lite, 5)).unwrap();
+    let (w, h) = (96usize, 64usize);
+    let geom = StereoGeometry {
+        left: Intrinsics {
+            fx: 60.0,
+            fy: 60.0,
+            cx: 48.0,
+            cy: 32.0,
+        },
+        right: Intrinsics {
+            fx: 60.0,
+            fy: 60.0,
+            cx: 47.0,
+            cy: 32.0,
+        },
+        baseline_m: 0.1,
+        width: w,
+        height: h,
+    };
+    let mut rejected = 0;
+    for thresh in [0.0, 2.0] {
+        let cfg = TrackerConfig {
+            patches_per_frame: 8,
+            removal_window: 4,
+            optimization_window: 3,
+            patch_lifetime: 3,
+            search_range: 12,
+            init_frames: 3,
+            init_updates: 2,
+            motion_probe_thresh: thresh,
+            ..TrackerConfig::default()
+        };
+        let run = |threads: Threads| {
+            let fe = DevoFrontEnd::new(net.clone(), threads, 1234);
+            let mut tr = Tracker::new(cfg.clone(), geom, fe).unwrap();
+            let mut rng = SplitMix64(3);
+            let n = 5 * w * h;
+            let mut outcomes = Vec::new();
+            for f in 0..12 {
+                let mut l = vec![0.0f32; n];
+                let mut r = vec![0.0f32; n];
+                for v in l.iter_mut().chain(r.iter_mut()) {
+                    let u = rng.next_uniform();
+                    if u < 0.2 {
+                        *v = (u * 10.0 - 1.0) as f32;
+                    }
+                }
+                let rep = tr.step(f * 100_000, &l, &r).unwrap();
+                outcomes.push((rep.outcome, rep.initialised, rep.lost));
+            }
+            (outcomes, tr.finish())
+        };
+        let (o1, t1) = run(Threads::Single);
+        let (o2, t2) = run(Threads::All);
+        assert_eq!(o1, o2, "threshold {thresh}");
+        assert_eq!(t1, t2, "threshold {thresh}");
+        assert_eq!(t1.len(), 12);
+        rejected += o1
+            .iter()
+            .filter(|o| o.0 == FrameOutcome::ProbeRejected)
+            .count();
+    }
+    assert!(
+        rejected > 0,
+        "no probe frame was rejected: the speculative path went untested"
+    );
+}
+
 #[test]
 fn fast_patch_reprojection_matches_the_per_pixel_one() {
     let mut tr = Tracker::new(
