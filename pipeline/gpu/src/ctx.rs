@@ -36,20 +36,23 @@ pub(crate) enum K {
     PatchifyG,
     BmScores,
     BmBest,
+    /// [`shaders::CONV`] reading the voxel grid, stored in the correlation data's precision.
+    ConvV,
 }
 
 /// The kernels that read or write the correlation data (pyramid levels, patch store), compiled
 /// with `st = f16` when the engine runs the correlation in fp16.
-const CORR_STORAGE: [K; 6] = [
+const CORR_STORAGE: [K; 7] = [
     K::PyrL1,
     K::PyrL2,
     K::PatchifyG,
     K::Corr,
     K::CorrR0,
     K::BmScores,
+    K::ConvV,
 ];
 
-const SOURCES: [(K, &str); 22] = [
+const SOURCES: [(K, &str); 23] = [
     (K::Conv, shaders::CONV),
     (K::Linear, shaders::LINEAR),
     (K::InormStats, shaders::INORM_STATS),
@@ -72,10 +75,13 @@ const SOURCES: [(K, &str); 22] = [
     (K::PatchifyG, shaders::PATCHIFY),
     (K::BmScores, shaders::BM_SCORES),
     (K::BmBest, shaders::BM_BEST),
+    (K::ConvV, shaders::CONV),
 ];
 
-/// The storage precision of the correlation data: the feature pyramids of the ring, the patch
-/// store and the correlation kernels that read them (products and sums stay f32 either way).
+/// The storage precision of the correlation data (the feature pyramids of the ring, the patch
+/// store and the correlation and block-matching kernels that read them) and of the voxel grid
+/// uploaded per frame (the encoders' input: half the bytes of the largest per-frame transfer).
+/// Products and sums stay f32 either way; the encoders' other activations stay f32.
 ///
 /// [`GpuEngine::new`](crate::GpuEngine::new) takes it from the environment variable
 /// `SDEVO_GPU_CORR` (`fp32`, `fp16` or `auto`; unset means `fp32`), so `sdevo run --backend gpu`
@@ -307,9 +313,9 @@ impl Gpu {
         };
         for (k, src) in SOURCES {
             let prefix = if corr_f16 && CORR_STORAGE.contains(&k) {
-                "enable f16;\nalias st = f16;\n"
+                "enable f16;\nalias st = f16;\nalias xt = f16;\n"
             } else {
-                "alias st = f32;\n"
+                "alias st = f32;\nalias xt = f32;\n"
             };
             let code = format!("{prefix}{}{}", shaders::HEADER, src);
             let module = gpu

@@ -56,6 +56,13 @@ pub struct BmSearch {
     pub centre: [f32; 2],
 }
 
+/// A voxel value as the fp16 engine stores it before rounding: clamped to fp16's finite range
+/// (±65,504), so an outlier saturates instead of turning into an infinity; NaN stays NaN.
+/// The stored value is `f16_to_f32(f32_to_f16(voxel_f16_range(x)))`.
+pub fn voxel_f16_range(x: f32) -> f32 {
+    x.clamp(-65_504.0, 65_504.0)
+}
+
 fn p16(v: &[u32]) -> [u32; 16] {
     let mut p = [0u32; 16];
     p[..v.len()].copy_from_slice(v);
@@ -74,6 +81,9 @@ struct EncBufs {
 struct Plan<'a> {
     gpu: &'a Gpu,
     steps: Vec<Step>,
+    /// The voxel grid: convolutions reading it use [`K::ConvV`] (its element type is the
+    /// correlation data's, f16 or f32).
+    voxels: &'a wgpu::Buffer,
 }
 
 impl Plan<'_> {
@@ -103,8 +113,13 @@ impl Plan<'_> {
             0,
         ]);
         let wg = ((ho * wo).div_ceil(64) as u32, c.cout.div_ceil(64) as u32, 1);
+        let k = if std::ptr::eq(x, self.voxels) {
+            K::ConvV
+        } else {
+            K::Conv
+        };
         self.steps
-            .push(self.gpu.step(K::Conv, p, &[x, &c.w, &c.b, y], wg));
+            .push(self.gpu.step(k, p, &[x, &c.w, &c.b, y], wg));
         (ho, wo)
     }
 
@@ -384,9 +399,11 @@ impl GpuEngine {
         Self::with_precision(sd, cfg, Precision::from_env()?)
     }
 
-    /// [`GpuEngine::new`] with the correlation data's precision given: the ring's pyramid levels
-    /// and the patch store in fp16 ([`Precision::Fp16`], or [`Precision::Auto`] on an adapter
-    /// with `shader-f16`) or fp32; [`GpuEngine::corr_precision`] says which one runs.
+    /// [`GpuEngine::new`] with the correlation data's precision given: the ring's pyramid levels,
+    /// the patch store and the voxel grid in fp16 ([`Precision::Fp16`], or [`Precision::Auto`]
+    /// on an adapter with `shader-f16`; voxels are clamped by [`voxel_f16_range`] and rounded to
+    /// nearest on the host, the first convolutions widen them to f32) or fp32;
+    /// [`GpuEngine::corr_precision`] says which one runs.
     pub fn with_precision(
         sd: &StateDict,
         cfg: GpuConfig,
@@ -432,7 +449,7 @@ impl GpuEngine {
             ],
             dummy: gpu.buf("dummy", 2, None)?,
         };
-        let voxels = gpu.buf("voxels", dims.bins * h * w, None)?;
+        let voxels = gpu.corr_buf("voxels", dims.bins * h * w)?;
         let fmap = gpu.buf("fmap", cf * fh * fw, None)?;
         let imap = gpu.buf("imap", ci * fh * fw, None)?;
         let scores = gpu.buf("scores", sh * sw, None)?;
@@ -447,6 +464,7 @@ impl GpuEngine {
         let mut plan = Plan {
             gpu: &gpu,
             steps: Vec::new(),
+            voxels: &voxels,
         };
         plan.encoder(&wts.fnet, &voxels, h, w, &fmap, &enc);
         let fnet_steps = std::mem::take(&mut plan.steps);
@@ -635,8 +653,21 @@ impl GpuEngine {
     ) -> Result<(), GpuError> {
         self.check_input(voxels, self.cfg.height, self.cfg.width)?;
         self.check_slot(slot)?;
-        self.gpu
-            .upload(&self.voxels, 0, bytemuck::cast_slice(voxels));
+        if self.gpu.corr_f16 {
+            // Half the bytes of the largest per-frame upload; the convolutions widen to f32.
+            let mut half = std::mem::take(&mut self.host.half);
+            half.clear();
+            half.extend(voxels.iter().map(|&x| f32_to_f16(voxel_f16_range(x))));
+            if half.len() % 2 == 1 {
+                half.push(0);
+            }
+            self.gpu
+                .upload(&self.voxels, 0, bytemuck::cast_slice(&half));
+            self.host.half = half;
+        } else {
+            self.gpu
+                .upload(&self.voxels, 0, bytemuck::cast_slice(voxels));
+        }
         let mut enc = self.gpu.encoder();
         let extra: &[Step] = if left { &self.inet_steps } else { &[] };
         let scorer: &[Step] = if left { &self.scorer_steps } else { &[] };

@@ -24,7 +24,7 @@ mod shaders;
 mod weights;
 
 pub use ctx::{AdapterSummary, Precision, Traffic, probe_adapter};
-pub use engine::{BmSearch, GpuConfig, GpuEngine, NetRows, StatesId};
+pub use engine::{BmSearch, GpuConfig, GpuEngine, NetRows, StatesId, voxel_f16_range};
 pub use frontend::GpuFrontEnd;
 
 use pipeline::net::{NetError, StateDict};

@@ -1,8 +1,8 @@
 //! WGSL compute kernels. Every kernel reads its sizes from a 64-byte uniform `p` (four `vec4<u32>`
 //! at binding 0); storage buffers follow at bindings 1…. All tensors are f32 except the
-//! correlation data (pyramid levels and matching patches), whose element type is the alias `st`:
-//! `f32`, or `f16` (with `enable f16;`) when the engine runs the correlation in fp16
-//! ([`Precision`](crate::Precision)). Values of type `st` are widened to f32 on load, so every
+//! correlation data (pyramid levels and matching patches) and the voxel grid, whose element type
+//! is the alias `st` (`xt` in the convolution reading the voxels): `f32`, or `f16` (with
+//! `enable f16;`) when the engine runs in fp16 ([`Precision`](crate::Precision)). Values of type `st` are widened to f32 on load, so every
 //! sum accumulates in f32.
 
 /// Shared header: the parameter block and a finiteness test.
@@ -16,9 +16,11 @@ fn finite(x: f32) -> bool { return (bitcast<u32>(x) & 0x7f800000u) != 0x7f800000
 /// `k = (ci, ky, kx)` and `n = (oy, ox)`. A 16×16 workgroup computes a 64 (out channels) × 64
 /// (pixels) tile, each thread 4×4 outputs, staging 16-deep slices of both operands in workgroup
 /// memory; the im2col gather (with zero padding) happens while loading the pixel tile.
+/// The input's element type is `xt`: f32, or the correlation data's `st` for the voxel grid
+/// ([`K::ConvV`](crate::ctx::K)).
 /// a = (cin, h, w, cout), b = (ho, wo, k, stride), c = (pad, relu, in_off, out_off).
 pub(crate) const CONV: &str = r#"
-@group(0) @binding(1) var<storage, read> x: array<f32>;
+@group(0) @binding(1) var<storage, read> x: array<xt>;
 @group(0) @binding(2) var<storage, read> wt: array<f32>;
 @group(0) @binding(3) var<storage, read> bias: array<f32>;
 @group(0) @binding(4) var<storage, read_write> y: array<f32>;
@@ -68,7 +70,7 @@ fn main(@builtin(local_invocation_id) l: vec3<u32>, @builtin(workgroup_id) g: ve
         let iy = i32(oy * stride + ky) - pad;
         let ix = i32(ox * stride + kx2) - pad;
         if (iy >= 0 && ix >= 0 && iy < i32(h) && ix < i32(w)) {
-          v = x[in_off + (ci * h + u32(iy)) * w + u32(ix)];
+          v = f32(x[in_off + (ci * h + u32(iy)) * w + u32(ix)]);
         }
       }
       Bs[tk * TN + tn] = v;

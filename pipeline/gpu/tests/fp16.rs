@@ -23,11 +23,11 @@
 use std::collections::BTreeMap;
 
 use pipeline::net::{
-    CORR_FEATURES, CorrPyramid, DevoNet, NetDims, StateDict, Tensor, correlation, correlation_r0,
-    patchify,
+    CORR_FEATURES, CorrPyramid, DevoNet, FrameFeatures, NetDims, StateDict, Tensor, correlation,
+    correlation_r0, f16_to_f32, f32_to_f16, patchify,
 };
 use pipeline_gpu::bench::BenchInputs;
-use pipeline_gpu::{GpuConfig, GpuEngine, GpuError, Precision, probe_adapter};
+use pipeline_gpu::{GpuConfig, GpuEngine, GpuError, Precision, probe_adapter, voxel_f16_range};
 
 #[path = "../../../tests/common/net_fixtures.rs"]
 #[allow(dead_code)] // check_rel: this file checks a per-value bound instead
@@ -308,4 +308,88 @@ fn precision_choice_is_reported_and_halves_the_correlation_bytes() {
     assert_eq!("fp16".parse::<Precision>(), Ok(Precision::Fp16));
     assert_eq!("auto".parse::<Precision>(), Ok(Precision::Auto));
     assert!("half".parse::<Precision>().unwrap_err().contains("fp32"));
+}
+
+/// The fp16 voxel grid (`Precision::Fp16` also stores the encoders' input in binary16): the
+/// stored value of each voxel is its saturated, nearest-rounded binary16 value, within the
+/// rounding bound `|v16 − v| ≤ u·|v| + 2⁻²⁵` (the second term: binary16's subnormal spacing
+/// 2⁻²⁴, halved), and nothing else changes: the fp16 engine's encoder outputs (fmap, imap,
+/// scores) are bit for bit the fp32 engine's on the host-rounded grid, so the convolutions widen
+/// exactly and accumulate in f32. The upload is exactly half the bytes.
+#[test]
+fn fp16_voxel_grid_is_the_rounded_grid_and_halves_the_upload() {
+    if !f16_adapter() {
+        return;
+    }
+    let sd = StateDict::from_bytes(&data("small_checkpoint.pth")).unwrap();
+    let cfg = small_cfg();
+    let t = io("small_io.safetensors");
+    let mut v = t["voxels"].data.clone();
+    // Values the conversion must handle: saturation, binary16 subnormals, a negative zero.
+    v[7] = 1.0e5;
+    v[8] = -7.0e4;
+    v[9] = 3.0e-6;
+    v[10] = -2.0e-8;
+    v[11] = -0.0;
+    let rounded: Vec<f32> = v
+        .iter()
+        .map(|&x| f16_to_f32(f32_to_f16(voxel_f16_range(x))))
+        .collect();
+    for (&x, &r) in v.iter().zip(&rounded) {
+        let x = voxel_f16_range(x) as f64;
+        let bound = U * x.abs() + 2f64.powi(-25);
+        assert!(
+            (r as f64 - x).abs() <= bound,
+            "voxel {x} stored as {r}, past the rounding bound {bound}"
+        );
+    }
+    assert_eq!(rounded[7], 65_504.0, "saturated, not infinite");
+    let mut g16 = engine(&sd, cfg, Precision::Fp16);
+    let mut g32 = engine(&sd, cfg, Precision::Fp32);
+    let mut scores = Vec::new();
+    let t0 = g16.traffic();
+    g16.encode_frame(&v, false, 0, &mut scores).unwrap();
+    let up16 = g16.traffic().since(t0).up_bytes;
+    let t0 = g32.traffic();
+    g32.encode_frame(&rounded, false, 0, &mut scores).unwrap();
+    let up32 = g32.traffic().since(t0).up_bytes;
+    assert_eq!(
+        up32,
+        (4 * v.len()) as u64,
+        "fp32: the grid is the only upload"
+    );
+    assert_eq!(up16, (2 * v.len()) as u64, "fp16: half the bytes");
+    let (mut f16o, mut f32o) = (FrameFeatures::default(), FrameFeatures::default());
+    let (h, w) = (cfg.height, cfg.width);
+    g16.encode(&v, h, w, true, &mut f16o).unwrap();
+    g32.encode(&rounded, h, w, true, &mut f32o).unwrap();
+    let bits = |x: &[f32]| x.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+    assert_eq!(bits(&f16o.fmap), bits(&f32o.fmap), "fmap, bit for bit");
+    assert_eq!(bits(&f16o.imap), bits(&f32o.imap), "imap, bit for bit");
+    assert_eq!(
+        bits(&f16o.scores),
+        bits(&f32o.scores),
+        "scores, bit for bit"
+    );
+    // What the rounding does to the features (informative: the encoders' sensitivity to their
+    // input, not a bound): both engines on the fixture's grid as given (no outliers).
+    let orig = &t["voxels"].data;
+    let mut exact = FrameFeatures::default();
+    g16.encode(orig, h, w, true, &mut f16o).unwrap();
+    g32.encode(orig, h, w, true, &mut exact).unwrap();
+    for (name, a, b) in [
+        ("fmap", &f16o.fmap, &exact.fmap),
+        ("imap", &f16o.imap, &exact.imap),
+        ("scores", &f16o.scores, &exact.scores),
+    ] {
+        let scale = b.iter().fold(0f32, |m, x| m.max(x.abs())) as f64;
+        let err = a
+            .iter()
+            .zip(b.iter())
+            .fold(0f64, |m, (x, y)| m.max((*x as f64 - *y as f64).abs()));
+        eprintln!(
+            "fp16 voxels: {name} max |Δ| / max |fp32| = {:.2e}",
+            err / scale
+        );
+    }
 }
