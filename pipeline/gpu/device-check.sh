@@ -15,6 +15,7 @@
 #            timeout_s = 540)
 #      Everything it writes lands under $OUT: adapter.txt (nvidia-smi, the adapter wgpu opens),
 #      parity.log, frontend.log, fp16.log, gpu_track.log (the test binaries' output),
+#      gpu_track_fp16.log (the tracker test with SDEVO_GPU_CORR=fp16),
 #      corr_fp16.txt (fp16 against fp32 correlation data: bytes and ms, at 640×480 with a
 #      12-frame ring and with the tracker's 32-frame ring), bench.json
 #      (`sdevo bench --backend both --size both --json`, 640×480: machine, adapter, driver,
@@ -102,6 +103,12 @@ run() {
     echo "$t: exit $rc, $((SECONDS - t0)) s" | tee -a "$out/summary.txt"
     [ $rc -eq 0 ] || status=1
   done
+  # The whole tracker again with the fp16 correlation data and voxel grids (informative where
+  # the adapter lacks shader-f16: the GPU run then fails to start and the test says so).
+  local t0=$SECONDS
+  SDEVO_GPU_CORR=fp16 SDEVO_BIN="$sdevo" timeout 300 "$bin/gpu_track.bin" --nocapture \
+    >"$out/gpu_track_fp16.log" 2>&1
+  echo "gpu_track (SDEVO_GPU_CORR=fp16): exit $?, $((SECONDS - t0)) s" | tee -a "$out/summary.txt"
   # fp16 against fp32 correlation data (an adapter without shader-f16 says so and exits 1).
   for a in "480 640 1000 12 7" "480 640 2600 32 7"; do
     # shellcheck disable=SC2086
