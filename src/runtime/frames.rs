@@ -19,8 +19,8 @@
 //!   an empty range); the tracker decides what to do with it.
 
 use anyhow::{Result, bail};
-use calib::{StereoMaps, StereoRig};
-use events::{CameraId, RectifiedEvent, StereoWindow};
+use calib::{RectifyMap, StereoMaps, StereoRig};
+use events::{CameraId, Event, RectifiedEvent, StereoWindow};
 use pipeline::voxel::VoxelGrid;
 
 /// How frames are built.
@@ -115,45 +115,68 @@ impl FrameBuilder {
     }
 
     /// Builds the raw (not yet normalised: the tracker applies the network's normalisation)
-    /// grids of `window`'s first `voxel_duration_us`.
-    pub fn build(&mut self, window: &StereoWindow) -> FrameInfo {
+    /// grids of `window`'s first `voxel_duration_us`; with `parallel` the two cameras side by
+    /// side on two cores (the network's thread pool), else one after the other (the grids are
+    /// the same either way).
+    pub fn build_with(&mut self, window: &StereoWindow, parallel: bool) -> FrameInfo {
         let d = self.options.voxel_duration_us;
         let start = window.window.start.0;
         let end = start.saturating_add(d);
-        let mut cameras = [CameraFrameStats::default(); 2];
-        let mut t0_left = None;
-        for id in CameraId::BOTH {
-            let i = id.index();
-            let evs = window.camera(id);
-            // Window events are in time order (the synchroniser drops out-of-order ones).
-            let lo = evs.partition_point(|e| e.t < start);
-            let hi = evs.partition_point(|e| e.t < end);
-            let evs = &evs[lo..hi];
-            let out = &mut self.rectified[i];
-            out.clear();
-            let dropped = self.maps.get(id).rectify_events_into(evs, out);
-            let grid = &mut self.grids[i];
-            grid.rebuild(out, d, self.options.max_events);
-            let hot = if self.options.remove_hot_pixels {
-                grid.remove_hot_pixels()
-            } else {
-                0
-            };
-            if id == CameraId::Left {
-                t0_left = out.first().map(|e| e.t());
-            }
-            cameras[i] = CameraFrameStats {
-                events: evs.len(),
-                dropped_outside: dropped,
-                hot_pixels: hot,
-            };
-        }
+        let options = &self.options;
+        let [rect_l, rect_r] = &mut self.rectified;
+        let [grid_l, grid_r] = &mut self.grids;
+        let (map_l, map_r) = (
+            self.maps.get(CameraId::Left),
+            self.maps.get(CameraId::Right),
+        );
+        let (evs_l, evs_r) = (
+            window.camera(CameraId::Left),
+            window.camera(CameraId::Right),
+        );
+        let (mut left, mut right) = Default::default();
+        pipeline::join(
+            parallel,
+            || left = build_camera(map_l, evs_l, start, end, options, rect_l, grid_l),
+            || right = build_camera(map_r, evs_r, start, end, options, rect_r, grid_r),
+        );
+        let ((cam_l, t0_left), (cam_r, _)) = (left, right);
         FrameInfo {
             index: window.index,
             t_us: t0_left.unwrap_or(start) + d / 2,
-            cameras,
+            cameras: [cam_l, cam_r],
         }
     }
+}
+
+/// One camera's grid of the events in `[start, end)`: rectify into `out`, splat into `grid`,
+/// hot pixels; returns its statistics and the first rectified event's time.
+fn build_camera(
+    map: &RectifyMap,
+    evs: &[Event],
+    start: i64,
+    end: i64,
+    options: &FrameOptions,
+    out: &mut Vec<RectifiedEvent>,
+    grid: &mut VoxelGrid,
+) -> (CameraFrameStats, Option<i64>) {
+    // Window events are in time order (the synchroniser drops out-of-order ones).
+    let lo = evs.partition_point(|e| e.t < start);
+    let hi = evs.partition_point(|e| e.t < end);
+    let evs = &evs[lo..hi];
+    out.clear();
+    let dropped = map.rectify_events_into(evs, out);
+    grid.rebuild(out, options.voxel_duration_us, options.max_events);
+    let hot = if options.remove_hot_pixels {
+        grid.remove_hot_pixels()
+    } else {
+        0
+    };
+    let stats = CameraFrameStats {
+        events: evs.len(),
+        dropped_outside: dropped,
+        hot_pixels: hot,
+    };
+    (stats, out.first().map(|e| e.t()))
 }
 
 #[cfg(test)]
@@ -212,7 +235,7 @@ projection_matrix: {rows: 3, cols: 4, data: [50, 0, 32, 0, 0, 50, 24, 0, 0, 0, 1
             ev(1_060_000, 12, 10),
         ];
         let right = vec![ev(1_000_500, 5, 5)];
-        let f = b.build(&window(left, right));
+        let f = b.build_with(&window(left, right), false);
         assert_eq!(f.index, 3);
         assert_eq!(f.t_us, 1_010_000 + 25_000);
         assert_eq!(
@@ -229,13 +252,61 @@ projection_matrix: {rows: 3, cols: 4, data: [50, 0, 32, 0, 0, 50, 24, 0, 0, 0, 1
     #[test]
     fn empty_window_is_flagged_and_stamped_from_the_window() {
         let mut b = FrameBuilder::new(&rig(), FrameOptions::default()).unwrap();
-        let f = b.build(&window(
-            vec![],
-            vec![Event::new(1_000_100, 1, 1, Polarity::Off)],
-        ));
+        let f = b.build_with(
+            &window(vec![], vec![Event::new(1_000_100, 1, 1, Polarity::Off)]),
+            false,
+        );
         assert!(f.empty());
         assert_eq!(f.t_us, 1_000_000 + 25_000);
         assert!(b.grids().0.data().iter().all(|v| *v == 0.0));
+    }
+
+    #[test]
+    fn parallel_build_gives_the_serial_grids() {
+        let rig = rig();
+        let opts = FrameOptions {
+            remove_hot_pixels: true,
+            ..FrameOptions::default()
+        };
+        let (mut serial, mut par) = (
+            FrameBuilder::new(&rig, opts).unwrap(),
+            FrameBuilder::new(&rig, opts).unwrap(),
+        );
+        // Sub-pixel positions through the rectification table, both polarities, both cameras,
+        // some events past the 50 ms voxel window.
+        let evs = |seed: u64| -> Vec<Event> {
+            let mut r = pipeline::net::SplitMix64(seed);
+            use pipeline::net::Uniforms;
+            (0..4000i64)
+                .map(|k| {
+                    let x = (r.next_uniform() * 64.0) as u16;
+                    let y = (r.next_uniform() * 48.0) as u16;
+                    let p = if r.next_uniform() < 0.5 {
+                        Polarity::On
+                    } else {
+                        Polarity::Off
+                    };
+                    Event::new(1_000_000 + k * 20, x, y, p)
+                })
+                .collect()
+        };
+        let w = window(evs(1), evs(2));
+        let a = serial.build_with(&w, false);
+        let b = par.build_with(&w, true);
+        assert_eq!(a, b);
+        assert_eq!(a.cameras[0].events, 2500);
+        for (g, h) in [
+            (serial.grids().0, par.grids().0),
+            (serial.grids().1, par.grids().1),
+        ] {
+            assert!(g.sum() != 0.0);
+            let same = g
+                .data()
+                .iter()
+                .zip(h.data())
+                .all(|(x, y)| x.to_bits() == y.to_bits());
+            assert!(same, "grids differ");
+        }
     }
 
     #[test]

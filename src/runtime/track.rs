@@ -118,7 +118,8 @@ pub fn run_loop<F: FrontEnd>(
             continue;
         }
         let t0 = Instant::now();
-        let frame = builder.build(&win);
+        // The two cameras' grids side by side when the network runs on two cores too.
+        let frame = builder.build_with(&win, tracker.front_end().parallel_stereo());
         let voxel_us = t0.elapsed().as_secs_f64() * 1e6;
         if !win.flags.is_complete() {
             sum.incomplete += 1;

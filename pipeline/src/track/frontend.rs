@@ -414,9 +414,9 @@ pub struct DevoFrontEnd {
     voxel_size: Option<(usize, usize)>,
     grid: FeatureGrid,
     frame: FrameScratch,
-    /// Single-threaded scratch of the two halves of [`FrontEnd::encode_stereo`] with
-    /// [`Threads::All`] (left fnet + scorer, inet + right fnet).
-    halves: [FrameScratch; 2],
+    /// Single-threaded scratch of the four passes of [`FrontEnd::encode_stereo`] with
+    /// [`Threads::All`] (scorer, inet, left fnet, right fnet).
+    passes: [FrameScratch; 4],
     feats: FrameFeatures,
     right_fmap: Vec<f32>,
     selector: PatchSelector,
@@ -454,10 +454,7 @@ impl DevoFrontEnd {
                 hidden_dim: dim,
             },
             frame: FrameScratch::new(threads),
-            halves: [
-                FrameScratch::new(Threads::Single),
-                FrameScratch::new(Threads::Single),
-            ],
+            passes: std::array::from_fn(|_| FrameScratch::new(Threads::Single)),
             feats: FrameFeatures::default(),
             right_fmap: Vec::new(),
             selector: PatchSelector::new(),
@@ -517,10 +514,13 @@ impl DevoFrontEnd {
         );
     }
 
-    /// [`FrontEnd::encode_stereo`] on two cores: one half runs the left fnet (and builds the left
-    /// pyramid), the scorer and patch selection, the other inet and the right fnet (and the right
-    /// pyramid), each half single-threaded; then the patches are cut out. Every output is what
-    /// the serial calls give, bit for bit (the same kernels on the same inputs, one thread each).
+    /// [`FrontEnd::encode_stereo`] on the cores of the pool: its four passes, each
+    /// single-threaded, as two pairs of fork-join tasks — (scorer + patch selection, inet) and
+    /// (left fnet + left pyramid, right fnet + right pyramid) — so that on two cores each core
+    /// starts one pair and an idle core steals the other's second task (balance, and progress
+    /// when one core is taken by another process); then the patches are cut out. Every output
+    /// is what the serial calls give, bit for bit (the same kernels on the same inputs, one
+    /// thread each).
     fn encode_stereo_parallel(
         &mut self,
         s: usize,
@@ -549,36 +549,46 @@ impl DevoFrontEnd {
             FrontEndError::Other(format!("feature slot {s} of {slots} asked for"))
         })?;
         let net = &self.net;
-        let [sa, sb] = &mut self.halves;
+        let [s_score, s_inet, s_left, s_right] = &mut self.passes;
         let FrameFeatures {
             fmap, imap, scores, ..
         } = &mut self.feats;
         let (selector, rng) = (&mut self.selector, &mut self.rng);
         let right_fmap = &mut self.right_fmap;
-        let mut ra: Result<(), FrontEndError> = Ok(());
-        let mut rb: Result<(), FrontEndError> = Ok(());
+        let mut r: [Result<(), FrontEndError>; 4] = std::array::from_fn(|_| Ok(()));
+        let [r_score, r_inet, r_left, r_right] = &mut r;
         crate::join(
             true,
             || {
-                ra = (|| {
-                    net.run_fnet(left, vh, vw, sa, fmap)?;
-                    left_pyr.build(fmap);
-                    net.run_scorer(left, vh, vw, sa, scores)?;
-                    selector.select(scores, sh, sw, m, rng, &mut centres[..m])?;
-                    Ok(())
-                })();
+                crate::join(
+                    true,
+                    || {
+                        *r_score = (|| {
+                            net.run_scorer(left, vh, vw, s_score, scores)?;
+                            selector.select(scores, sh, sw, m, rng, &mut centres[..m])?;
+                            Ok(())
+                        })();
+                    },
+                    || *r_inet = net.run_inet(left, vh, vw, s_inet, imap).map_err(Into::into),
+                )
             },
             || {
-                rb = (|| {
-                    net.run_inet(left, vh, vw, sb, imap)?;
-                    net.run_fnet(right, vh, vw, sb, right_fmap)?;
-                    right_pyr.build(right_fmap);
-                    Ok(())
-                })();
+                crate::join(
+                    true,
+                    || {
+                        *r_left = net.run_fnet(left, vh, vw, s_left, fmap).map_err(Into::into);
+                        left_pyr.build(fmap);
+                    },
+                    || {
+                        *r_right = net
+                            .run_fnet(right, vh, vw, s_right, right_fmap)
+                            .map_err(Into::into);
+                        right_pyr.build(right_fmap);
+                    },
+                )
             },
         );
-        ra?;
-        rb?;
+        r.into_iter().try_for_each(|x| x)?;
         let f = &mut self.feats;
         (f.h, f.w, f.sh, f.sw) = (fh, fw, sh, sw);
         self.store_left_patches(s, centres);
