@@ -338,6 +338,16 @@ impl FrontEnd for Counting {
     ) -> Result<(), FrontEndError> {
         self.inner.stereo_scores(p, o, s)
     }
+    fn stereo_best(
+        &mut self,
+        p: &[PatchRef],
+        o: &[f32],
+        step: usize,
+        scratch: &mut Vec<f32>,
+        out: &mut [StereoBest],
+    ) -> Result<(), FrontEndError> {
+        self.inner.stereo_best(p, o, step, scratch, out)
+    }
     fn stereo_refine(
         &mut self,
         p: &[PatchRef],
@@ -354,7 +364,9 @@ impl FrontEnd for Counting {
 /// them on the host (the behaviour before the banks): the same trajectory bit for bit through
 /// appends, removal of old edges, keyframe removal and retirement, and no hidden state crossing
 /// the bus — the host-state run reads back exactly `rows × dim_inet × 4` bytes more, `rows`
-/// being every state row the update operator ran on.
+/// being every state row the update operator ran on. A third run with block matching on the
+/// host side (`set_device_block_matching(false)`) gives the same poses bit for bit with more
+/// bytes each way.
 #[test]
 fn tracker_keeps_hidden_states_on_the_device() {
     let bytes = data("small_checkpoint.pth");
@@ -387,9 +399,10 @@ fn tracker_keeps_hidden_states_on_the_device() {
     let v0: &Tensor = &io["voxels"];
     let frames = 16;
     let mut runs = Vec::new();
-    for resident in [true, false] {
+    for (resident, device_bm) in [(true, true), (false, true), (true, false)] {
         let mut inner = GpuFrontEnd::new(sd.clone(), 42, 64).unwrap();
         inner.set_resident_states(resident);
+        inner.set_device_block_matching(device_bm);
         let fe = Counting { inner, rows: 0 };
         let mut tr = match Tracker::new(cfg.clone(), geom, fe) {
             Ok(t) => t,
@@ -419,7 +432,7 @@ fn tracker_keeps_hidden_states_on_the_device() {
         let live = tr.front_end().inner.state_rows(StateSet::Temporal).unwrap();
         assert_eq!(live, tr.edges(), "temporal state rows = edges");
         eprintln!(
-            "resident states {resident}: {} KB up, {} KB down per frame; {rows} state rows updated, \
+            "resident states {resident}, device block matching {device_bm}: {} KB up, {} KB down per frame; {rows} state rows updated, \
              {initialised} initialised frames, edge count fell {shrank} times, up to {kfs_max} keyframes",
             traffic.up_bytes as f64 / 1e3 / frames as f64,
             traffic.down_bytes as f64 / 1e3 / frames as f64,
@@ -428,6 +441,17 @@ fn tracker_keeps_hidden_states_on_the_device() {
         runs.push((tr.finish(), traffic, rows));
     }
     let d = DevoNet::from_state_dict(&sd).unwrap().dims().dim_inet as u64;
+    let (tr_b, t_b, rows_b) = &runs[2];
+    assert_eq!(rows_b, &runs[0].2);
+    assert_eq!(
+        tr_b, &runs[0].0,
+        "host block matching: the same poses, bit for bit"
+    );
+    assert!(
+        t_b.up_bytes > runs[0].1.up_bytes && t_b.down_bytes > runs[0].1.down_bytes,
+        "host block matching {t_b:?}, device {:?}",
+        runs[0].1
+    );
     let ((tr_r, t_r, rows_r), (tr_h, t_h, rows_h)) = (&runs[0], &runs[1]);
     assert_eq!(rows_r, rows_h);
     assert_eq!(tr_r.len(), tr_h.len());
