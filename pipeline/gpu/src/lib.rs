@@ -6,14 +6,15 @@
 //!   scorer, patch extraction, correlation at radius 3 and 0, the update operator) with the
 //!   same inputs and outputs, and keeps the ring of frame pyramids and the patch features on the
 //!   device ([`GpuEngine::encode_frame`], [`GpuEngine::patchify`],
-//!   [`GpuEngine::correlate_and_update`]).
+//!   [`GpuEngine::correlate_and_update`]); stereo block matching makes its candidates and picks
+//!   each patch's winner there too ([`GpuEngine::block_match_best`]).
 //! * [`GpuFrontEnd`] is the tracker's [`FrontEnd`](pipeline::track::FrontEnd) on the GPU.
 //! * [`Backend`] and [`choose`] implement `--backend auto|cpu|gpu`.
 //!
 //! The kernels are fp32 (convolutions and Linear layers as tiled GEMMs in workgroup memory),
-//! except that the correlation data (the ring's pyramid levels and the patch store) can be held
-//! in fp16 on adapters with `shader-f16` ([`Precision`]; products and sums stay f32), which
-//! halves its bytes; fp32 is the default. [`AdapterSummary::shader_f16`] reports whether the
+//! except that the correlation data (the ring's pyramid levels and the patch store) and the
+//! uploaded voxel grids can be held in fp16 on adapters with `shader-f16` ([`Precision`];
+//! products and sums stay f32), which halves their bytes; fp32 is the default. [`AdapterSummary::shader_f16`] reports whether the
 //! adapter offers it, [`GpuEngine::corr_precision`] which one an engine runs.
 
 pub mod bench;
