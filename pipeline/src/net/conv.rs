@@ -227,6 +227,45 @@ impl Conv2d {
         true
     }
 
+    /// Floats of the phase planes a stride-2 convolution run by space to depth needs for an
+    /// `h × w` input (0 when it does not run so).
+    pub(crate) fn s2d_phase_len(&self, h: usize, w: usize) -> usize {
+        match (self.s2d_geom(h, w), &self.s2d) {
+            (Some((hq, wq)), Some(inner)) if inner.runs_wide(hq, wq) => 4 * self.cin * hq * wq,
+            _ => 0,
+        }
+    }
+
+    /// This stride-2 convolution (`ReLU`'d with `relu`) as the first stage of a fused chain:
+    /// copies the phases of `input` into `phases` ([`Conv2d::s2d_phase_len`] floats) and
+    /// returns the head that computes its output by tile rows. `None` when it does not run by
+    /// space to depth on this CPU.
+    pub(crate) fn s2d_head<'a>(
+        &'a self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        phases: &'a mut [f32],
+        relu: bool,
+    ) -> Option<S2dHead<'a>> {
+        let n = self.s2d_phase_len(h, w);
+        let ((hq, wq), inner) = (self.s2d_geom(h, w)?, self.s2d.as_deref()?);
+        if n == 0 || phases.len() < n || input.len() < self.cin * h * w {
+            return None;
+        }
+        let (ho, wo) = self.out_size(h, w)?;
+        space_to_depth(input, self.cin, h, w, self.pad, hq, wq, &mut phases[..n]);
+        Some(S2dHead {
+            inner,
+            phases: &phases[..n],
+            hq,
+            wq,
+            ho,
+            wo,
+            relu,
+        })
+    }
+
     /// This convolution as a stage of a fused Winograd chain ([`winograd::forward_chain`]).
     pub(crate) fn stage<'a>(&'a self, skip: winograd::Skip<'a>) -> winograd::Stage<'a> {
         winograd::Stage {
@@ -235,6 +274,7 @@ impl Conv2d {
             cin: self.cin,
             cout: self.cout,
             skip,
+            head: None,
         }
     }
 
@@ -252,9 +292,10 @@ impl Conv2d {
         }
     }
 
-    /// Scratch floats of the fused chain of `convs` (at most 8) on an `h × w` input (0 when it
-    /// would not run fused).
+    /// Scratch floats of the fused chain of `convs` (at most 7) on an `h × w` input, behind a
+    /// head stage of `head_cout` channels when that is not 0 (0 when it would not run fused).
     pub(crate) fn chain_scratch_len(
+        head_cout: usize,
         convs: &[&Conv2d],
         h: usize,
         w: usize,
@@ -270,11 +311,14 @@ impl Conv2d {
             cin: 0,
             cout: 0,
             skip: none,
+            head: None,
         }; 8];
-        for (s, c) in stages.iter_mut().zip(convs) {
+        let first = usize::from(head_cout > 0);
+        stages[0].cout = head_cout;
+        for (s, c) in stages[first..].iter_mut().zip(convs) {
             *s = c.stage(none);
         }
-        let n = convs.len().min(stages.len());
+        let n = (convs.len() + first).min(stages.len());
         winograd::chain_scratch_len(&stages[..n], &g, winograd::slots(threads))
     }
 
@@ -409,7 +453,18 @@ impl Conv2d {
             // through `out_ptr` never overlap.
             unsafe {
                 wide::avx512(
-                    self, padded, hp, wp, out_ptr, stats_ptr, ho, wo, y0, y1, relu,
+                    self,
+                    padded,
+                    hp,
+                    wp,
+                    out_ptr,
+                    stats_ptr,
+                    ho,
+                    wo,
+                    y0,
+                    y1,
+                    relu,
+                    (ho * wo, usize::MAX),
                 )
             };
             #[cfg(not(target_arch = "x86_64"))]
@@ -869,6 +924,54 @@ fn has_avx512() -> bool {
     super::fastmath::simd() >= super::fastmath::Simd::Avx512
 }
 
+/// A stride-2 convolution by space to depth as the head of a fused Winograd chain
+/// ([`Conv2d::s2d_head`]): its phase planes are copied, and it computes output tile rows on
+/// demand with the AVX-512 kernel.
+pub(crate) struct S2dHead<'a> {
+    inner: &'a Conv2d,
+    phases: &'a [f32],
+    hq: usize,
+    wq: usize,
+    ho: usize,
+    wo: usize,
+    relu: bool,
+}
+
+impl S2dHead<'_> {
+    /// Output channels.
+    pub(crate) fn cout(&self) -> usize {
+        self.inner.cout
+    }
+}
+
+impl winograd::ChainHead for S2dHead<'_> {
+    unsafe fn tile_row(&self, t: usize, out: *mut f32, chan: usize, ring: usize) {
+        let (y0, y1) = ((4 * t).min(self.ho), (4 * t + 4).min(self.ho));
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: the inner convolution runs wide (checked by `s2d_head`: AVX-512F, wo ≥ 32),
+        // the phases hold `cin·hq·wq` floats with hq, wq = output + k − 1; the caller's
+        // contract gives `out` the rows `y0..y1` at this layout.
+        unsafe {
+            wide::avx512(
+                self.inner,
+                self.phases,
+                self.hq,
+                self.wq,
+                SendPtr(out),
+                None,
+                self.ho,
+                self.wo,
+                y0,
+                y1,
+                self.relu,
+                (chan, ring),
+            )
+        };
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (y0, y1, out, chan, ring);
+    }
+}
+
 /// A raw output pointer shared by the row-parallel kernel calls (each writes disjoint rows).
 #[derive(Copy, Clone)]
 struct SendPtr(*mut f32);
@@ -997,7 +1100,9 @@ mod wide {
     ///
     /// # Safety
     /// AVX-512F must be available; `padded` holds `cin·hp·wp` floats with `hp ≥ ho + k − 1`,
-    /// `wp ≥ wo + k − 1`; `out` points to `cout·ho·wo` floats; `wo ≥ 32`; `y1 ≤ ho`.
+    /// `wp ≥ wo + k − 1`; `out` holds rows `y0..y1` of every channel at
+    /// `c·out_chan + (y mod out_ring)·wo` (a whole plane: `out_chan = ho·wo`); `wo ≥ 32`;
+    /// `y1 ≤ ho`.
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx512f")]
     #[allow(clippy::too_many_arguments)]
@@ -1013,6 +1118,7 @@ mod wide {
         y0: usize,
         y1: usize,
         relu: bool,
+        (out_chan, out_ring): (usize, usize),
     ) {
         use std::arch::x86_64::*;
         let kk = conv.taps.len();
@@ -1081,7 +1187,9 @@ mod wide {
                         }
                         // SAFETY: channel pass·8 + o < cout, row oy < ho, pixels x0 .. x0 + 32 ≤ wo.
                         unsafe {
-                            let dst = out.0.add(((pass * 8 + o) * ho + oy) * wo + x0);
+                            let dst = out
+                                .0
+                                .add((pass * 8 + o) * out_chan + (oy % out_ring) * wo + x0);
                             _mm512_storeu_ps(dst, a);
                             _mm512_storeu_ps(dst.add(16), b);
                         }

@@ -98,12 +98,18 @@ impl Encoder {
         self.norm == Norm::None && Conv2d::chain_geom(convs, h, w).is_some()
     }
 
-    fn layer1_chain_scratch(&self, h2: usize, w2: usize, threads: Threads) -> usize {
+    /// Scratch of layer1's chain, with the input layer's phases in front when it heads it.
+    fn layer1_chain_scratch(&self, h: usize, w: usize, threads: Threads) -> usize {
+        let (h2, w2) = self.conv1.out_size(h, w).unwrap_or((0, 0));
         let convs = self.layer1_convs();
         if !self.fuses_layer(&convs, h2, w2) {
             return 0;
         }
-        Conv2d::chain_scratch_len(&convs, h2, w2, threads)
+        let ph = self.conv1.s2d_phase_len(h, w);
+        if ph > 0 {
+            return ph + Conv2d::chain_scratch_len(self.conv1.cout, &convs, h2, w2, threads);
+        }
+        Conv2d::chain_scratch_len(0, &convs, h2, w2, threads)
     }
 
     fn layer2_chain_scratch(&self, h4: usize, w4: usize, threads: Threads) -> usize {
@@ -111,7 +117,7 @@ impl Encoder {
         if !self.fuses_layer(&convs, h4, w4) {
             return 0;
         }
-        Conv2d::chain_scratch_len(&convs, h4, w4, threads)
+        Conv2d::chain_scratch_len(0, &convs, h4, w4, threads)
     }
 
     /// Sizes `s` for an `h × w` input (no-op if it already is).
@@ -131,7 +137,7 @@ impl Encoder {
                 .as_ref()
                 .map_or(0, |d| d.scratch_len(h2, w2, threads)),
             self.layer2[0].conv2.scratch_len(h4, w4, threads),
-            self.layer1_chain_scratch(h2, w2, threads),
+            self.layer1_chain_scratch(h, w, threads),
             self.layer2_chain_scratch(h4, w4, threads),
         ]
         .into_iter()
@@ -209,29 +215,51 @@ impl Encoder {
             }
         };
         let [a, b, c] = half;
-        // conv1 → norm1 → ReLU into a. With instance norm, norm1 + ReLU are left to a's two
-        // readers (layer1.0's first conv while it pads its input, its residual end) when the
-        // conv can fuse it, saving a pass over a; conv1's stats wait in `stats3` meanwhile.
-        self.conv1
-            .forward(x, h, w, a, col, epi_relu, stats3, threads);
-        let mut a_raw = inst && self.layer1[0].conv1.fuses_input_norm(h2, w2);
-        if inst && !a_raw {
-            instance_norm_apply(a, h2 * w2, stats3, true);
-        }
-        // layer1: two stride-1 blocks, a → a (via b, c). Without norm, the four convolutions
-        // run as one fused Winograd chain a → b when they can; else the block's end
-        // ReLU(a + ReLU(conv2)) is fused into conv2 when it runs as Winograd.
         let l1 = self.layer1_convs();
         let fused1 = self.fuses_layer(&l1, h2, w2);
-        if let (true, Some(g)) = (fused1, Conv2d::chain_geom(&l1, h2, w2)) {
+        let g1 = Conv2d::chain_geom(&l1, h2, w2);
+        let mut a_raw = false;
+        let ph = self.conv1.s2d_phase_len(h, w);
+        if let (true, Some(g), true) = (fused1, g1, ph > 0) {
+            // Without norm: conv1 (by space to depth) heads layer1's fused chain x → a, so its
+            // output never leaves the row rings either.
+            let (phases, rest) = col.split_at_mut(ph);
+            let head = self
+                .conv1
+                .s2d_head(x, h, w, phases, true)
+                .expect("s2d_phase_len > 0: conv1 runs by space to depth");
             let stages = [
+                winograd::Stage::head(&head, head.cout()),
                 l1[0].stage(Skip::None),
-                l1[1].stage(Skip::Input),
+                l1[1].stage(Skip::Stage(0)),
                 l1[2].stage(Skip::None),
-                l1[3].stage(Skip::Stage(1)),
+                l1[3].stage(Skip::Stage(2)),
             ];
-            winograd::forward_chain(&stages, a, &g, b, col, threads);
-            std::mem::swap(a, b);
+            winograd::forward_chain(&stages, &[], &g, a, rest, threads);
+        } else {
+            // conv1 → norm1 → ReLU into a. With instance norm, norm1 + ReLU are left to a's
+            // two readers (layer1.0's first conv while it pads its input, its residual end)
+            // when the conv can fuse it, saving a pass over a; conv1's stats wait in `stats3`
+            // meanwhile.
+            self.conv1
+                .forward(x, h, w, a, col, epi_relu, stats3, threads);
+            a_raw = inst && self.layer1[0].conv1.fuses_input_norm(h2, w2);
+            if inst && !a_raw {
+                instance_norm_apply(a, h2 * w2, stats3, true);
+            }
+            // layer1: two stride-1 blocks, a → a (via b, c). Without norm, the four
+            // convolutions run as one fused Winograd chain a → b when they can; else the
+            // block's end ReLU(a + ReLU(conv2)) is fused into conv2 when it runs as Winograd.
+            if let (true, Some(g)) = (fused1, g1) {
+                let stages = [
+                    l1[0].stage(Skip::None),
+                    l1[1].stage(Skip::Input),
+                    l1[2].stage(Skip::None),
+                    l1[3].stage(Skip::Stage(1)),
+                ];
+                winograd::forward_chain(&stages, a, &g, b, col, threads);
+                std::mem::swap(a, b);
+            }
         }
         for blk in self.layer1.iter().filter(|_| !fused1) {
             if a_raw {

@@ -317,15 +317,42 @@ pub(crate) enum Skip<'a> {
     Stage(usize),
 }
 
+/// A first stage of a fused chain computed by other code (the encoders' stride-2 input layer).
+pub(crate) trait ChainHead: Sync {
+    /// Writes output rows `4t .. min(4t + 4, height)` of every channel, row `y` of channel `c`
+    /// at `out + c·chan + (y mod ring)·width`.
+    ///
+    /// # Safety
+    /// `out` must hold those rows at that layout, and no other call may access them meanwhile.
+    unsafe fn tile_row(&self, t: usize, out: *mut f32, chan: usize, ring: usize);
+}
+
 /// One convolution of a fused chain: Winograd weights (`transform_weights`), bias, channels and
-/// what it adds: the stage is `ReLU(conv + bias)`, or `ReLU(skip + ReLU(conv + bias))`.
-#[derive(Copy, Clone, Debug)]
+/// what it adds: the stage is `ReLU(conv + bias)`, or `ReLU(skip + ReLU(conv + bias))`. With
+/// `head` (only as the first stage, then with `cin = 0`, no weights and no skip), the stage's
+/// output comes from the head, and the chain's input is not read.
+#[derive(Copy, Clone)]
 pub(crate) struct Stage<'a> {
     pub u: &'a [f32],
     pub bias: &'a [f32],
     pub cin: usize,
     pub cout: usize,
     pub skip: Skip<'a>,
+    pub head: Option<&'a dyn ChainHead>,
+}
+
+impl<'a> Stage<'a> {
+    /// A head stage of `cout` channels.
+    pub(crate) fn head(head: &'a dyn ChainHead, cout: usize) -> Stage<'a> {
+        Stage {
+            u: &[],
+            bias: &[],
+            cin: 0,
+            cout,
+            skip: Skip::None,
+            head: Some(head),
+        }
+    }
 }
 
 /// Tile rows a chain's row ring holds: stage `k + 1` reads three tile rows of stage `k`'s
@@ -382,11 +409,15 @@ pub(crate) fn forward_chain(
     let plane = g.h * g.w;
     assert!(input.len() >= stages[0].cin * plane);
     for (k, st) in stages.iter().enumerate() {
-        assert!(st.u.len() == XI * st.cin * st.cout && st.bias.len() == st.cout);
+        if st.head.is_some() {
+            assert!(k == 0 && st.cin == 0 && matches!(st.skip, Skip::None) && stages.len() > 1);
+        } else {
+            assert!(st.u.len() == XI * st.cin * st.cout && st.bias.len() == st.cout);
+        }
         assert!(st.cout.is_multiple_of(8) && (k == 0 || st.cin == stages[k - 1].cout));
         match st.skip {
             Skip::None => {}
-            Skip::Input => assert!(stages[0].cin == st.cout),
+            Skip::Input => assert!(stages[0].head.is_none() && stages[0].cin == st.cout),
             Skip::Plane(p) => assert!(p.len() >= st.cout * plane),
             Skip::Stage(j) => assert!(j < k && k - j <= 2 && stages[j].cout == st.cout),
         }
@@ -453,6 +484,11 @@ pub(crate) fn forward_chain(
                         Skip::Plane(p) => (p.as_ptr(), whole),
                         Skip::Stage(j) => (rings[j].cast_const(), ring),
                     };
+                    if let Some(head) = st.head {
+                        // The head writes this tile row of ring 0 only (k = 0 < last).
+                        head.tile_row(t as usize, o, out_lay.chan, out_lay.ring);
+                        continue;
+                    }
                     let ptrs = Ptrs {
                         out: o,
                         out_lay,
@@ -1234,7 +1270,61 @@ mod tests {
             let a2 = layer(&convs[0], &x, Some(&shortcut));
             let b2 = layer(&convs[1], &a2, None);
             let want2 = layer(&convs[2], &b2, Some(&a2));
+            // A stride-2 7×7 input layer by space to depth heading layer1 (the encoders' conv1,
+            // whose output then is the first block's shortcut): x7 → x → layer1.
+            let conv7 = random_conv(c, 5, 7, 2, 3, 400 + n as u32);
+            let x7 = values(5 * 2 * h * 2 * w, 90 + n as u64);
+            let head_case = conv7.s2d_phase_len(2 * h, 2 * w) > 0;
+            let want_h = if head_case {
+                let th = Threads::Single;
+                let mut scratch = vec![0.0; conv7.scratch_len_if(2 * h, 2 * w, th, true)];
+                let mut x0 = vec![f32::NAN; plane];
+                let mut st7 = ChannelStats::default();
+                conv7.forward_if(
+                    &x7,
+                    2 * h,
+                    2 * w,
+                    None,
+                    &mut x0,
+                    &mut scratch,
+                    Epilogue::BiasRelu,
+                    &mut st7,
+                    th,
+                    true,
+                );
+                let a = layer(&convs[0], &x0, None);
+                let b = layer(&convs[1], &a, Some(&x0));
+                let cc = layer(&convs[2], &b, None);
+                layer(&convs[3], &cc, Some(&b))
+            } else {
+                Vec::new()
+            };
             for threads in [Threads::Single, Threads::All] {
+                if head_case {
+                    let mut phases = vec![f32::NAN; conv7.s2d_phase_len(2 * h, 2 * w)];
+                    let head = conv7
+                        .s2d_head(&x7, 2 * h, 2 * w, &mut phases, true)
+                        .unwrap();
+                    let stages = [
+                        super::Stage::head(&head, c),
+                        convs[0].stage(Skip::None),
+                        convs[1].stage(Skip::Stage(0)),
+                        convs[2].stage(Skip::None),
+                        convs[3].stage(Skip::Stage(2)),
+                    ];
+                    let mut scratch =
+                        vec![f32::NAN; chain_scratch_len(&stages, &g, slots(threads))];
+                    let mut y = vec![f32::NAN; plane];
+                    forward_chain(&stages, &[], &g, &mut y, &mut scratch, threads);
+                    for i in 0..plane {
+                        assert!(
+                            y[i].to_bits() == want_h[i].to_bits(),
+                            "case {n}, headed chain, {threads:?}: out {i}: {} vs {}",
+                            y[i],
+                            want_h[i]
+                        );
+                    }
+                }
                 let l1 = [
                     convs[0].stage(Skip::None),
                     convs[1].stage(Skip::Input),
