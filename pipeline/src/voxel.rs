@@ -14,6 +14,24 @@ pub const DEFAULT_DURATION_US: i64 = 50_000;
 /// An event after rectification (the vocabulary crate's type, shared with `calib`).
 pub use events::RectifiedEvent;
 
+/// How many kept events ahead [`VoxelGrid::rebuild`] requests the grid's cache lines.
+const AHEAD: usize = 12;
+
+/// A read hint for the cache line holding `p`; no effect on other architectures.
+#[inline(always)]
+fn prefetch(p: &f32) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch has no architectural effect (it cannot fault), and SSE, which
+    // `_mm_prefetch` needs, is part of the x86_64 baseline.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(
+            (p as *const f32).cast::<i8>(),
+        )
+    };
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
+}
+
 /// Statistics of one `std` normalisation (spec/network.md §1.2).
 #[derive(Copy, Clone, Debug, PartialEq)]
 pub struct NormStats {
@@ -86,9 +104,29 @@ impl VoxelGrid {
             1
         };
         let scale = 4.0 / duration_us.max(1) as f64;
-        for ev in events.iter().step_by(step) {
-            let tau = ((ev.t() - t0) as f64 * scale) as f32;
-            self.splat(ev.x, ev.y, tau, ev.sign());
+        let tau_of = |ev: &RectifiedEvent| ((ev.t() - t0) as f64 * scale) as f32;
+        // The splat's time goes in cache misses on the 6 MB grid (four lines per event), so the
+        // lines of the event `AHEAD` kept events further on are requested first.
+        let ahead = AHEAD * step;
+        for (k, ev) in events.iter().enumerate().step_by(step) {
+            if let Some(next) = events.get(k + ahead) {
+                self.prefetch_splat(next.x, next.y, tau_of(next));
+            }
+            self.splat(ev.x, ev.y, tau_of(ev), ev.sign());
+        }
+    }
+
+    /// Read hints for the four cache lines a splat at `(x, y, τ)` starts in (any position:
+    /// out-of-grid ones are clamped, and a hint cannot fault).
+    #[inline(always)]
+    fn prefetch_splat(&self, x: f32, y: f32, tau: f32) {
+        let (w, plane) = (self.width, self.width * self.height);
+        // `as usize` saturates (negative and NaN give 0).
+        let (x0, y0, b0) = (x as usize, y as usize, tau as usize);
+        let last = self.cells.len().saturating_sub(1);
+        let i = (b0.min(BINS) * self.height + y0.min(self.height)) * w + x0.min(w);
+        for j in [i, i + w, i + plane, i + plane + w] {
+            prefetch(&self.cells[j.min(last)]);
         }
     }
 
