@@ -112,12 +112,20 @@ impl Encoder {
         Conv2d::chain_scratch_len(0, &convs, h2, w2, threads)
     }
 
-    fn layer2_chain_scratch(&self, h4: usize, w4: usize, threads: Threads) -> usize {
+    /// Scratch of layer2's chain, with layer2.0's stride-2 conv1's phases in front when it
+    /// heads it.
+    fn layer2_chain_scratch(&self, h2: usize, w2: usize, threads: Threads) -> usize {
+        let c1 = &self.layer2[0].conv1;
+        let Some((h4, w4)) = c1.out_size(h2, w2) else {
+            return 0;
+        };
         let convs = self.layer2_convs();
         if !self.fuses_layer(&convs, h4, w4) {
             return 0;
         }
-        Conv2d::chain_scratch_len(0, &convs, h4, w4, threads)
+        let ph = c1.s2d_phase_len(h2, w2);
+        let head = if ph > 0 { c1.cout } else { 0 };
+        ph + Conv2d::chain_scratch_len(head, &convs, h4, w4, threads)
     }
 
     /// Sizes `s` for an `h × w` input (no-op if it already is).
@@ -138,7 +146,7 @@ impl Encoder {
                 .map_or(0, |d| d.scratch_len(h2, w2, threads)),
             self.layer2[0].conv2.scratch_len(h4, w4, threads),
             self.layer1_chain_scratch(h, w, threads),
-            self.layer2_chain_scratch(h4, w4, threads),
+            self.layer2_chain_scratch(h2, w2, threads),
         ]
         .into_iter()
         .max()
@@ -293,18 +301,37 @@ impl Encoder {
         let blk = &self.layer2[0];
         let plane = h4 * w4;
         let n = blk.conv2.cout * plane;
-        blk.conv1
-            .forward(a, h2, w2, p, col, epi_relu, stats, threads);
         let down = blk
             .down
             .as_ref()
             .expect("layer2.0 always has a downsample (checked at load)");
-        down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
         let l2 = self.layer2_convs();
-        if let (true, Some(g)) = (
-            self.fuses_layer(&l2, h4, w4),
-            Conv2d::chain_geom(&l2, h4, w4),
-        ) {
+        let g2 = Conv2d::chain_geom(&l2, h4, w4);
+        let ph = blk.conv1.s2d_phase_len(h2, w2);
+        if let (true, Some(g), true) = (self.fuses_layer(&l2, h4, w4), g2, ph > 0) {
+            // Without norm: layer2.0's stride-2 conv1 (by space to depth) heads the fused chain
+            // of its block's end and layer2.1, a → q (shortcut r).
+            down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
+            let (phases, rest) = col.split_at_mut(ph);
+            let head = blk
+                .conv1
+                .s2d_head(a, h2, w2, phases, true)
+                .expect("s2d_phase_len > 0: it runs by space to depth");
+            let stages = [
+                winograd::Stage::head(&head, head.cout()),
+                l2[0].stage(Skip::Plane(&r[..n])),
+                l2[1].stage(Skip::None),
+                l2[2].stage(Skip::Stage(1)),
+            ];
+            winograd::forward_chain(&stages, &[], &g, q, rest, threads);
+            self.conv2
+                .forward(q, h4, w4, out, col, Epilogue::Bias, stats, threads);
+            return;
+        }
+        blk.conv1
+            .forward(a, h2, w2, p, col, epi_relu, stats, threads);
+        down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
+        if let (true, Some(g)) = (self.fuses_layer(&l2, h4, w4), g2) {
             // layer2.0's end and layer2.1 as one fused chain p → q (shortcut r).
             let stages = [
                 l2[0].stage(Skip::Plane(&r[..n])),

@@ -1275,6 +1275,33 @@ mod tests {
             let conv7 = random_conv(c, 5, 7, 2, 3, 400 + n as u32);
             let x7 = values(5 * 2 * h * 2 * w, 90 + n as u64);
             let head_case = conv7.s2d_phase_len(2 * h, 2 * w) > 0;
+            // layer2.0's stride-2 3×3 heading its block's end and layer2.1.
+            let conv3 = random_conv(c, c, 3, 2, 1, 500 + n as u32);
+            let x3 = values(c * 2 * h * 2 * w, 95 + n as u64);
+            let head3_case = conv3.s2d_phase_len(2 * h, 2 * w) > 0;
+            let want_h3 = if head3_case {
+                let th = Threads::Single;
+                let mut scratch = vec![0.0; conv3.scratch_len_if(2 * h, 2 * w, th, true)];
+                let mut p0 = vec![f32::NAN; plane];
+                let mut st3 = ChannelStats::default();
+                conv3.forward_if(
+                    &x3,
+                    2 * h,
+                    2 * w,
+                    None,
+                    &mut p0,
+                    &mut scratch,
+                    Epilogue::BiasRelu,
+                    &mut st3,
+                    th,
+                    true,
+                );
+                let a = layer(&convs[0], &p0, Some(&shortcut));
+                let b = layer(&convs[1], &a, None);
+                layer(&convs[2], &b, Some(&a))
+            } else {
+                Vec::new()
+            };
             let want_h = if head_case {
                 let th = Threads::Single;
                 let mut scratch = vec![0.0; conv7.scratch_len_if(2 * h, 2 * w, th, true)];
@@ -1322,6 +1349,30 @@ mod tests {
                             "case {n}, headed chain, {threads:?}: out {i}: {} vs {}",
                             y[i],
                             want_h[i]
+                        );
+                    }
+                }
+                if head3_case {
+                    let mut phases = vec![f32::NAN; conv3.s2d_phase_len(2 * h, 2 * w)];
+                    let head = conv3
+                        .s2d_head(&x3, 2 * h, 2 * w, &mut phases, true)
+                        .unwrap();
+                    let stages = [
+                        super::Stage::head(&head, c),
+                        convs[0].stage(Skip::Plane(&shortcut)),
+                        convs[1].stage(Skip::None),
+                        convs[2].stage(Skip::Stage(1)),
+                    ];
+                    let mut scratch =
+                        vec![f32::NAN; chain_scratch_len(&stages, &g, slots(threads))];
+                    let mut y = vec![f32::NAN; plane];
+                    forward_chain(&stages, &[], &g, &mut y, &mut scratch, threads);
+                    for i in 0..plane {
+                        assert!(
+                            y[i].to_bits() == want_h3[i].to_bits(),
+                            "case {n}, 3x3/2-headed chain, {threads:?}: out {i}: {} vs {}",
+                            y[i],
+                            want_h3[i]
                         );
                     }
                 }
