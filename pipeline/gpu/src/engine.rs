@@ -383,6 +383,10 @@ pub struct GpuEngine {
     upd: UpdateRes,
     /// Block matching with device-generated candidates (made at the first call).
     bm: Option<BmRes>,
+    /// The last [`GpuEngine::correlate_and_update_with`] call whose edge arrays, coordinates and
+    /// step sizes are still in the update buffers: its edge count and whether it gathered the
+    /// context rows on the device ([`GpuEngine::repeat_update`]).
+    last_update: Option<(usize, bool)>,
     banks: Vec<StateBank>,
     host: HostScratch,
     _enc: EncBufs,
@@ -563,6 +567,7 @@ impl GpuEngine {
             staging,
             upd,
             bm: None,
+            last_update: None,
             banks: Vec::new(),
             host: HostScratch::default(),
             _enc: enc,
@@ -939,6 +944,7 @@ impl GpuEngine {
 
     fn grow(&mut self, e: usize) -> Result<(), GpuError> {
         if e > self.upd.max_edges {
+            self.last_update = None;
             self.upd = UpdateRes::new(
                 &self.gpu,
                 &self.w,
@@ -955,6 +961,7 @@ impl GpuEngine {
     }
 
     fn upload_corr_edges(&mut self, edges: &[CorrEdge], coords: &[f32]) -> Result<(), GpuError> {
+        self.last_update = None;
         let e = edges.len();
         if coords.len() != e * 18 {
             return Err(GpuError::Net(NetError::EdgeShape {
@@ -1302,6 +1309,7 @@ impl GpuEngine {
         if e == 0 {
             return Ok(0);
         }
+        self.last_update = None;
         self.grow(e)?;
         let q = &self.gpu;
         if let Some(net) = net {
@@ -1546,7 +1554,62 @@ impl GpuEngine {
                 grid(e * d, 256),
             );
         }
-        self.finish_update(e, net, delta, weight, true, inp.is_none())
+        self.finish_update(e, net, delta, weight, true, inp.is_none())?;
+        self.last_update = Some((e, inp.is_none()));
+        Ok(())
+    }
+
+    /// The last [`GpuEngine::correlate_and_update_with`] call again, on the hidden state `net`
+    /// (the same number of rows), with nothing but that state uploaded (and only when it lives
+    /// on the host): its edge arrays, coordinates, context rows and step sizes are still on the
+    /// device, and the correlation is recomputed there. The stereo refinement's second pass at
+    /// the same coordinates. An error when no such call is in the buffers (another correlation
+    /// or update call, or a growth of the edge buffers, came after it).
+    pub fn repeat_update(
+        &mut self,
+        net: NetRows<'_>,
+        delta: &mut [f32],
+        weight: &mut [f32],
+    ) -> Result<(), GpuError> {
+        let Some((e, gather)) = self.last_update else {
+            return Err(GpuError::Config(
+                "repeat_update: no correlate-and-update call to repeat".into(),
+            ));
+        };
+        let d = self.dims.dim_inet;
+        for (what, len, per) in [("delta", delta.len(), 2), ("weight", weight.len(), 2)] {
+            if len != e * per {
+                return Err(GpuError::Net(NetError::EdgeShape {
+                    what,
+                    len,
+                    edges: e,
+                    per_edge: per,
+                }));
+            }
+        }
+        match &net {
+            NetRows::Host(n) => {
+                if n.len() != e * d {
+                    return Err(GpuError::Net(NetError::EdgeShape {
+                        what: "net",
+                        len: n.len(),
+                        edges: e,
+                        per_edge: d,
+                    }));
+                }
+                self.gpu.upload(&self.upd.net, 0, bytemuck::cast_slice(n));
+            }
+            NetRows::Device { states, first } => {
+                let rows = self.state_rows(*states)?;
+                if first + e > rows {
+                    return Err(GpuError::Config(format!(
+                        "update on state rows {first}..{} of a bank of {rows} rows",
+                        first + e
+                    )));
+                }
+            }
+        }
+        self.finish_update(e, net, delta, weight, true, gather)
     }
 
     /// A new, empty bank of recurrent states on the device (`[rows][dim_inet]`), with room for

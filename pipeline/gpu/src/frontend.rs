@@ -9,7 +9,8 @@
 //! edge arrays and coordinates go up and only the heads (`delta`, `weight`) come down. Block
 //! matching generates its candidates on the device from 16 bytes per patch (patch, slot, centre;
 //! the offset list once) and reduces them there too ([`FrontEnd::stereo_best`]): one winner and
-//! its two sub-pixel neighbours come back per patch. [`GpuFrontEnd::traffic`] counts the bytes.
+//! its two sub-pixel neighbours come back per patch. The stereo refinement's second operator
+//! pass reuses the first's edge arrays and coordinates on the device. [`GpuFrontEnd::traffic`] counts the bytes.
 
 use pipeline::net::{CorrEdge, DevoNet, Edges, PatchSelector, SplitMix64, StateDict};
 use pipeline::track::{
@@ -52,6 +53,8 @@ pub struct GpuFrontEnd {
     kk: Vec<i64>,
     bm_coords: Vec<f32>,
     bm_searches: Vec<BmSearch>,
+    /// `false`: the stereo refinement's second pass uploads its edges and coordinates again.
+    repeat_refine: bool,
     /// `false`: block matching as before the device candidates (every candidate's coordinates
     /// and edge go up, every score comes down, the host reduces).
     device_bm: bool,
@@ -96,6 +99,7 @@ impl GpuFrontEnd {
             bm_coords: Vec::new(),
             bm_searches: Vec::new(),
             device_bm: true,
+            repeat_refine: true,
             delta_scratch: Vec::new(),
             banks: None,
             host_states: None,
@@ -163,6 +167,13 @@ impl GpuFrontEnd {
         self.device_bm = device;
     }
 
+    /// `false`: the stereo refinement's second pass sends its edge arrays and coordinates up
+    /// again, as before [`GpuEngine::repeat_update`]; the results are the same (the comparison
+    /// and the traffic measurement use it). Default `true`.
+    pub fn set_repeat_refine(&mut self, repeat: bool) {
+        self.repeat_refine = repeat;
+    }
+
     /// Bytes uploaded to and read back from the device so far (zero before
     /// [`FrontEnd::prepare`]).
     pub fn traffic(&self) -> Traffic {
@@ -209,6 +220,8 @@ impl GpuFrontEnd {
 
     /// Runs correlation + update on the device for the edges in `cedges` (their `inp` rows
     /// gathered on the device, or on the host with the store off), on rows `first..` of `set`.
+    /// `repeat`: the previous call again, at the same edges and coordinates, which are still on
+    /// the device ([`GpuEngine::repeat_update`]; nothing but host-side states goes up).
     fn run(
         &mut self,
         set: StateSet,
@@ -216,10 +229,11 @@ impl GpuFrontEnd {
         coords: &[f32],
         delta: &mut [f32],
         weight: &mut [f32],
+        repeat: bool,
     ) -> Result<(), FrontEndError> {
         let e = self.cedges.len();
         let d = self.grid.hidden_dim;
-        if self.host_context {
+        if self.host_context && !repeat {
             if self.inp.len() < e * d {
                 self.inp.resize(e * d, 0.0);
             }
@@ -251,6 +265,9 @@ impl GpuFrontEnd {
                 .engine
                 .as_mut()
                 .ok_or_else(|| FrontEndError::Other("GPU front end used before prepare".into()))?;
+            if repeat {
+                return Ok(engine.repeat_update(net, delta, weight)?);
+            }
             Ok(engine.correlate_and_update_with(
                 net,
                 inp,
@@ -393,7 +410,7 @@ impl FrontEnd for GpuFrontEnd {
             self.jj.push(e.jj);
             self.kk.push(kk);
         }
-        self.run(set, 0, coords, delta, weight)
+        self.run(set, 0, coords, delta, weight, false)
     }
 
     fn stereo_scores(
@@ -512,11 +529,21 @@ impl FrontEnd for GpuFrontEnd {
             self.delta_scratch.resize(2 * p, 0.0);
         }
         let mut delta = std::mem::take(&mut self.delta_scratch);
-        // Two passes at the same coordinates; the second pass's weight is the one used.
+        // Two passes at the same coordinates; the second pass's weight is the one used. The
+        // second reuses the first's edge arrays and coordinates on the device.
         let s = StateSet::Stereo;
         let r = self
-            .run(s, first_row, coords, &mut delta[..2 * p], weight)
-            .and_then(|()| self.run(s, first_row, coords, &mut delta[..2 * p], weight));
+            .run(s, first_row, coords, &mut delta[..2 * p], weight, false)
+            .and_then(|()| {
+                self.run(
+                    s,
+                    first_row,
+                    coords,
+                    &mut delta[..2 * p],
+                    weight,
+                    self.repeat_refine,
+                )
+            });
         self.delta_scratch = delta;
         r
     }

@@ -366,7 +366,8 @@ impl FrontEnd for Counting {
 /// the bus — the host-state run reads back exactly `rows × dim_inet × 4` bytes more, `rows`
 /// being every state row the update operator ran on. A third run with block matching on the
 /// host side (`set_device_block_matching(false)`) gives the same poses bit for bit with more
-/// bytes each way.
+/// bytes each way, and a fourth that uploads the stereo refinement's second pass again
+/// (`set_repeat_refine(false)`) the same poses with more bytes up.
 #[test]
 fn tracker_keeps_hidden_states_on_the_device() {
     let bytes = data("small_checkpoint.pth");
@@ -399,10 +400,16 @@ fn tracker_keeps_hidden_states_on_the_device() {
     let v0: &Tensor = &io["voxels"];
     let frames = 16;
     let mut runs = Vec::new();
-    for (resident, device_bm) in [(true, true), (false, true), (true, false)] {
+    for (resident, device_bm, repeat) in [
+        (true, true, true),
+        (false, true, true),
+        (true, false, true),
+        (true, true, false),
+    ] {
         let mut inner = GpuFrontEnd::new(sd.clone(), 42, 64).unwrap();
         inner.set_resident_states(resident);
         inner.set_device_block_matching(device_bm);
+        inner.set_repeat_refine(repeat);
         let fe = Counting { inner, rows: 0 };
         let mut tr = match Tracker::new(cfg.clone(), geom, fe) {
             Ok(t) => t,
@@ -432,7 +439,7 @@ fn tracker_keeps_hidden_states_on_the_device() {
         let live = tr.front_end().inner.state_rows(StateSet::Temporal).unwrap();
         assert_eq!(live, tr.edges(), "temporal state rows = edges");
         eprintln!(
-            "resident states {resident}, device block matching {device_bm}: {} KB up, {} KB down per frame; {rows} state rows updated, \
+            "resident states {resident}, device block matching {device_bm}, repeated refinement pass {repeat}: {} KB up, {} KB down per frame; {rows} state rows updated, \
              {initialised} initialised frames, edge count fell {shrank} times, up to {kfs_max} keyframes",
             traffic.up_bytes as f64 / 1e3 / frames as f64,
             traffic.down_bytes as f64 / 1e3 / frames as f64,
@@ -452,6 +459,14 @@ fn tracker_keeps_hidden_states_on_the_device() {
         "host block matching {t_b:?}, device {:?}",
         runs[0].1
     );
+    let (tr_p, t_p, rows_p) = &runs[3];
+    assert_eq!(rows_p, &runs[0].2);
+    assert_eq!(
+        tr_p, &runs[0].0,
+        "refinement re-uploaded: the same poses, bit for bit"
+    );
+    assert_eq!(t_p.down_bytes, runs[0].1.down_bytes);
+    assert!(t_p.up_bytes > runs[0].1.up_bytes, "{t_p:?} {:?}", runs[0].1);
     let ((tr_r, t_r, rows_r), (tr_h, t_h, rows_h)) = (&runs[0], &runs[1]);
     assert_eq!(rows_r, rows_h);
     assert_eq!(tr_r.len(), tr_h.len());
