@@ -125,4 +125,34 @@ fn steady_state_network_calls_do_not_allocate() {
             "{threads:?}: a steady-state call allocated"
         );
     }
+    // The lite sizes at 64×128: wide enough for the AVX-512 paths (Winograd, space to depth,
+    // and inet's fused chains headed by its stride-2 layers, where the CPU has AVX-512).
+    let lite = NetDims {
+        bins: 5,
+        dim: 16,
+        dim_fnet: 32,
+        dim_inet: 64,
+        corr_dim: 882,
+    };
+    let net = DevoNet::from_state_dict(&StateDict::random(lite, 5)).unwrap();
+    let (h, w) = (64, 128);
+    let mut grid = VoxelGrid::new(w, h);
+    let mut scratch = FrameScratch::new(Threads::Single);
+    let mut feats = FrameFeatures::default();
+    let mut encode = |t0: usize| {
+        grid.rebuild(&events[t0..], 50_000, 0);
+        grid.normalize_std();
+        net.encode(grid.data(), h, w, true, &mut scratch, &mut feats)
+            .unwrap();
+    };
+    encode(0);
+    let before = counting_alloc::allocations();
+    for t0 in 1..4 {
+        encode(t0 * 100);
+    }
+    assert_eq!(
+        counting_alloc::allocations() - before,
+        0,
+        "lite encoders at 64×128: a steady-state call allocated"
+    );
 }
