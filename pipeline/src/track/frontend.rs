@@ -439,7 +439,9 @@ pub struct DevoFrontEnd {
 }
 
 impl DevoFrontEnd {
-    /// Wraps `net`; `threads` bounds the cores one GEMM may use; `seed` seeds patch selection.
+    /// Wraps `net`; `threads` bounds the cores one GEMM may use, and with [`Threads::All`] the
+    /// stereo encode runs its passes side by side ([`FrontEnd::parallel_stereo`]); `seed` seeds
+    /// patch selection.
     pub fn new(net: DevoNet, threads: Threads, seed: u64) -> DevoFrontEnd {
         let dim = net.dims().dim_inet;
         DevoFrontEnd {
