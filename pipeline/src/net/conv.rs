@@ -263,6 +263,7 @@ impl Conv2d {
             ho,
             wo,
             relu,
+            pad: self.pad,
         })
     }
 
@@ -935,12 +936,65 @@ pub(crate) struct S2dHead<'a> {
     ho: usize,
     wo: usize,
     relu: bool,
+    /// The outer convolution's padding.
+    pad: usize,
 }
 
 impl S2dHead<'_> {
     /// Output channels.
     pub(crate) fn cout(&self) -> usize {
         self.inner.cout
+    }
+
+    /// Runs `conv`, a strided 1×1 convolution without padding on the same input (a residual
+    /// block's shortcut), into `out` (`[cout][ho][wo]`, bias only) straight from the head's
+    /// phase planes: its input pixels `(2y, 2x)` are phase `(pad, pad)` of the padded input,
+    /// so no subsampled copy is made. Returns false (and does nothing) when it does not apply:
+    /// another geometry, or the AVX-512 kernel does not run `conv`.
+    pub(crate) fn shortcut(&self, conv: &Conv2d, out: &mut [f32], threads: Threads) -> bool {
+        let fits = conv.k == 1
+            && conv.stride == 2
+            && conv.pad == 0
+            && conv.is_wide()
+            && self.pad <= 1
+            && 4 * conv.cin == self.inner.cin
+            && self.wo >= 32
+            && out.len() >= conv.cout * self.ho * self.wo;
+        if !fits {
+            return false;
+        }
+        let (hq, wq, ho, wo) = (self.hq, self.wq, self.ho, self.wo);
+        // Phase (pad, pad) of channel c is plane 4c + 3·pad: with "rows" of 4·hq per channel
+        // the kernel's channel step is 4 planes.
+        let phases = &self.phases[3 * self.pad * hq * wq..];
+        assert!(phases.len() >= ((conv.cin - 1) * 4 * hq + ho) * wq && wq >= wo && hq > ho);
+        let out_ptr = SendPtr(out.as_mut_ptr());
+        let run = |y0: usize, y1: usize| {
+            #[cfg(target_arch = "x86_64")]
+            // SAFETY: `is_wide` checked AVX-512F; the kernel reads rows c·4hq + oy (oy < ho,
+            // and its prefetch row oy + 1 < hq) of `wq` floats, inside `phases` (asserted); row
+            // ranges of different calls are disjoint.
+            unsafe {
+                wide::avx512(
+                    conv,
+                    phases,
+                    4 * hq,
+                    wq,
+                    out_ptr,
+                    None,
+                    ho,
+                    wo,
+                    y0,
+                    y1,
+                    false,
+                    (ho * wo, usize::MAX),
+                )
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let _ = (y0, y1, &out_ptr, phases);
+        };
+        par_rows(0, ho, threads.par(), &run);
+        true
     }
 }
 

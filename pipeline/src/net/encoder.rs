@@ -125,7 +125,12 @@ impl Encoder {
         }
         let ph = c1.s2d_phase_len(h2, w2);
         let head = if ph > 0 { c1.cout } else { 0 };
-        ph + Conv2d::chain_scratch_len(head, &convs, h4, w4, threads)
+        // Behind the phases, the shortcut may need its own scratch before the chain runs.
+        let down = self.layer2[0]
+            .down
+            .as_ref()
+            .map_or(0, |d| d.scratch_len(h2, w2, threads));
+        ph + Conv2d::chain_scratch_len(head, &convs, h4, w4, threads).max(down)
     }
 
     /// Sizes `s` for an `h × w` input (no-op if it already is).
@@ -311,12 +316,15 @@ impl Encoder {
         if let (true, Some(g), true) = (self.fuses_layer(&l2, h4, w4), g2, ph > 0) {
             // Without norm: layer2.0's stride-2 conv1 (by space to depth) heads the fused chain
             // of its block's end and layer2.1, a → q (shortcut r).
-            down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
             let (phases, rest) = col.split_at_mut(ph);
             let head = blk
                 .conv1
                 .s2d_head(a, h2, w2, phases, true)
                 .expect("s2d_phase_len > 0: it runs by space to depth");
+            // The shortcut reads its pixels from the head's phases when it can.
+            if !head.shortcut(down, &mut r[..n], threads) {
+                down.forward(a, h2, w2, r, rest, epi_plain, stats3, threads);
+            }
             let stages = [
                 winograd::Stage::head(&head, head.cout()),
                 l2[0].stage(Skip::Plane(&r[..n])),

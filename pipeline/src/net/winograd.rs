@@ -1357,6 +1357,34 @@ mod tests {
                     let head = conv3
                         .s2d_head(&x3, 2 * h, 2 * w, &mut phases, true)
                         .unwrap();
+                    // The block's strided 1×1 shortcut read from the head's phases is the one
+                    // run on the input.
+                    let down = random_conv(2 * c, c, 1, 2, 0, 600 + n as u32);
+                    let mut want_d = vec![f32::NAN; 2 * plane];
+                    let th = Threads::Single;
+                    let mut scratch = vec![0.0; down.scratch_len_if(2 * h, 2 * w, th, true)];
+                    let mut std = ChannelStats::default();
+                    down.forward_if(
+                        &x3,
+                        2 * h,
+                        2 * w,
+                        None,
+                        &mut want_d,
+                        &mut scratch,
+                        Epilogue::Bias,
+                        &mut std,
+                        th,
+                        true,
+                    );
+                    let mut got_d = vec![f32::NAN; 2 * plane];
+                    assert!(head.shortcut(&down, &mut got_d, threads));
+                    assert!(
+                        got_d
+                            .iter()
+                            .zip(&want_d)
+                            .all(|(a, b)| a.to_bits() == b.to_bits()),
+                        "case {n}: the shortcut from the phases differs"
+                    );
                     let stages = [
                         super::Stage::head(&head, c),
                         convs[0].stage(Skip::Plane(&shortcut)),
