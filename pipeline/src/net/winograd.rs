@@ -1517,5 +1517,121 @@ mod timing {
             }
             eprintln!("{line}");
         }
+        fused_chains();
+    }
+
+    /// inet's two fused chains (official widths, 640×480 input) against the same layers run one
+    /// by one (Winograd, the shortcut on its own), alternated, best of 12.
+    fn fused_chains() {
+        use super::{Geom, Skip, Stage, chain_scratch_len, forward_chain, slots};
+        let th = Threads::Single;
+        let values = |n: usize| -> Vec<f32> {
+            (0..n)
+                .map(|i| ((i * 7919) % 101) as f32 / 50.0 - 1.0)
+                .collect()
+        };
+        let mut st = ChannelStats::default();
+        // One layer into a preallocated output (no page faults in the timed loop).
+        let mut one = |conv: &super::super::conv::Conv2d,
+                       x: &[f32],
+                       h: usize,
+                       w: usize,
+                       skip: Option<&[f32]>,
+                       y: &mut [f32],
+                       scratch: &mut [f32]| {
+            match skip {
+                Some(s) => assert!(conv.forward_residual(x, h, w, s, y, scratch, th)),
+                None => conv.forward_if(
+                    x,
+                    h,
+                    w,
+                    None,
+                    y,
+                    scratch,
+                    Epilogue::BiasRelu,
+                    &mut st,
+                    th,
+                    true,
+                ),
+            }
+        };
+        let best = |f: &mut dyn FnMut()| {
+            (0..13)
+                .map(|_| {
+                    let t = std::time::Instant::now();
+                    f();
+                    t.elapsed().as_secs_f64()
+                })
+                .skip(1)
+                .fold(f64::MAX, f64::min)
+        };
+        // layer1: conv1 7×7/2 5→32 on 480×640, then four 3×3 32→32 on 240×320.
+        let c1 = random_conv(32, 5, 7, 2, 3, 11);
+        let l1: Vec<_> = (0..4)
+            .map(|k| random_conv(32, 32, 3, 1, 1, 12 + k))
+            .collect();
+        let x = values(5 * 480 * 640);
+        let (h2, w2) = (240, 320);
+        let g = Geom::new(h2, w2, 1).unwrap();
+        let n = 32 * h2 * w2;
+        let mut bufs = vec![0.0f32; 5 * n];
+        let mut sc = vec![
+            0.0;
+            c1.scratch_len_if(480, 640, th, true)
+                .max(l1[0].scratch_len_if(h2, w2, th, true))
+        ];
+        let mut sep = || {
+            let (a, rest) = bufs.split_at_mut(n);
+            let (b, rest) = rest.split_at_mut(n);
+            let (c, rest) = rest.split_at_mut(n);
+            let (d, e) = rest.split_at_mut(n);
+            one(&c1, &x, 480, 640, None, a, &mut sc);
+            one(&l1[0], a, h2, w2, None, b, &mut sc);
+            one(&l1[1], b, h2, w2, Some(a), c, &mut sc);
+            one(&l1[2], c, h2, w2, None, d, &mut sc);
+            one(&l1[3], d, h2, w2, Some(c), e, &mut sc);
+            std::hint::black_box(&e[0]);
+        };
+        let mut phases = vec![0.0; c1.s2d_phase_len(480, 640)];
+        let probe = [
+            Stage::head(&NoHead, 32),
+            l1[0].stage(Skip::None),
+            l1[1].stage(Skip::Stage(0)),
+            l1[2].stage(Skip::None),
+            l1[3].stage(Skip::Stage(2)),
+        ];
+        let mut scratch = vec![0.0; chain_scratch_len(&probe, &g, slots(th))];
+        let mut y = vec![0.0; 32 * h2 * w2];
+        let mut fused = || {
+            let head = c1.s2d_head(&x, 480, 640, &mut phases, true).unwrap();
+            let stages = [
+                Stage::head(&head, 32),
+                l1[0].stage(Skip::None),
+                l1[1].stage(Skip::Stage(0)),
+                l1[2].stage(Skip::None),
+                l1[3].stage(Skip::Stage(2)),
+            ];
+            forward_chain(&stages, &[], &g, &mut y, &mut scratch, th);
+        };
+        let (mut ts, mut tf) = (f64::MAX, f64::MAX);
+        for _ in 0..3 {
+            ts = ts.min(best(&mut sep));
+            tf = tf.min(best(&mut fused));
+        }
+        eprintln!(
+            "inet conv1 + layer1: layer by layer {:7.2} ms, fused chain {:7.2} ms, {:.2}x",
+            ts * 1e3,
+            tf * 1e3,
+            ts / tf
+        );
+    }
+
+    /// A head that is never run (sizes the scratch of a headed chain).
+    struct NoHead;
+
+    impl super::ChainHead for NoHead {
+        unsafe fn tile_row(&self, _: usize, _: *mut f32, _: usize, _: usize) {
+            unreachable!("only sizes scratch")
+        }
     }
 }
