@@ -951,7 +951,15 @@ impl S2dHead<'_> {
     /// phase planes: its input pixels `(2y, 2x)` are phase `(pad, pad)` of the padded input,
     /// so no subsampled copy is made. Returns false (and does nothing) when it does not apply:
     /// another geometry, or the AVX-512 kernel does not run `conv`.
-    pub(crate) fn shortcut(&self, conv: &Conv2d, out: &mut [f32], threads: Threads) -> bool {
+    /// With `stats` (and `scratch` of `2·cout·ho` floats for the row sums), the output's
+    /// per-channel sums for an instance norm are gathered too.
+    pub(crate) fn shortcut(
+        &self,
+        conv: &Conv2d,
+        out: &mut [f32],
+        stats: Option<(&mut ChannelStats, &mut [f32])>,
+        threads: Threads,
+    ) -> bool {
         let fits = conv.k == 1
             && conv.stride == 2
             && conv.pad == 0
@@ -959,7 +967,10 @@ impl S2dHead<'_> {
             && self.pad <= 1
             && 4 * conv.cin == self.inner.cin
             && self.wo >= 32
-            && out.len() >= conv.cout * self.ho * self.wo;
+            && out.len() >= conv.cout * self.ho * self.wo
+            && stats
+                .as_ref()
+                .is_none_or(|(_, r)| r.len() >= 2 * conv.cout * self.ho);
         if !fits {
             return false;
         }
@@ -969,11 +980,15 @@ impl S2dHead<'_> {
         let phases = &self.phases[3 * self.pad * hq * wq..];
         assert!(phases.len() >= ((conv.cin - 1) * 4 * hq + ho) * wq && wq >= wo && hq > ho);
         let out_ptr = SendPtr(out.as_mut_ptr());
+        let (stats, rows) = match stats {
+            Some((st, r)) => (Some(st), Some(SendPtr(r.as_mut_ptr()))),
+            None => (None, None),
+        };
         let run = |y0: usize, y1: usize| {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: `is_wide` checked AVX-512F; the kernel reads rows c·4hq + oy (oy < ho,
-            // and its prefetch row oy + 1 < hq) of `wq` floats, inside `phases` (asserted); row
-            // ranges of different calls are disjoint.
+            // and its prefetch row oy + 1 < hq) of `wq` floats, inside `phases` (asserted); the
+            // row sums hold [2][cout][ho] (checked); row ranges of different calls are disjoint.
             unsafe {
                 wide::avx512(
                     conv,
@@ -981,7 +996,7 @@ impl S2dHead<'_> {
                     4 * hq,
                     wq,
                     out_ptr,
-                    None,
+                    rows,
                     ho,
                     wo,
                     y0,
@@ -991,10 +1006,46 @@ impl S2dHead<'_> {
                 )
             };
             #[cfg(not(target_arch = "x86_64"))]
-            let _ = (y0, y1, &out_ptr, phases);
+            let _ = (y0, y1, &out_ptr, phases, &rows);
         };
         par_rows(0, ho, threads.par(), &run);
+        if let (Some(st), Some(r)) = (stats, rows) {
+            st.reset(conv.cout);
+            // SAFETY: the [2][cout][ho] row sums written above (length checked).
+            let r = unsafe { std::slice::from_raw_parts(r.0.cast_const(), 2 * conv.cout * ho) };
+            let (sums, sqs) = r.split_at(conv.cout * ho);
+            for o in 0..conv.cout {
+                st.sum[o] = sums[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
+                st.sumsq[o] = sqs[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
+            }
+        }
         true
+    }
+
+    /// The head's convolution over its whole output plane (`[cout][ho][wo]`), as
+    /// [`Conv2d::forward`] would run it after its space-to-depth copy (`epi` and `stats` as
+    /// there; `scratch` as the inner convolution needs).
+    pub(crate) fn forward_plane(
+        &self,
+        out: &mut [f32],
+        scratch: &mut [f32],
+        epi: Epilogue,
+        stats: &mut ChannelStats,
+        threads: Threads,
+    ) {
+        let wino = winograd::winograd_enabled();
+        self.inner.forward_if(
+            self.phases,
+            self.hq,
+            self.wq,
+            None,
+            out,
+            scratch,
+            epi,
+            stats,
+            threads,
+            wino,
+        );
     }
 }
 

@@ -151,6 +151,13 @@ impl Encoder {
                 .map_or(0, |d| d.scratch_len(h2, w2, threads)),
             self.layer2[0].conv2.scratch_len(h4, w4, threads),
             self.layer1_chain_scratch(h, w, threads),
+            // layer2.0's shared phase planes, then the shortcut's own scratch if it cannot read
+            // them.
+            self.layer2[0].conv1.s2d_phase_len(h2, w2)
+                + self.layer2[0]
+                    .down
+                    .as_ref()
+                    .map_or(0, |d| d.scratch_len(h2, w2, threads)),
             self.layer2_chain_scratch(h2, w2, threads),
         ]
         .into_iter()
@@ -322,7 +329,7 @@ impl Encoder {
                 .s2d_head(a, h2, w2, phases, true)
                 .expect("s2d_phase_len > 0: it runs by space to depth");
             // The shortcut reads its pixels from the head's phases when it can.
-            if !head.shortcut(down, &mut r[..n], threads) {
+            if !head.shortcut(down, &mut r[..n], None, threads) {
                 down.forward(a, h2, w2, r, rest, epi_plain, stats3, threads);
             }
             let stages = [
@@ -336,9 +343,24 @@ impl Encoder {
                 .forward(q, h4, w4, out, col, Epilogue::Bias, stats, threads);
             return;
         }
-        blk.conv1
-            .forward(a, h2, w2, p, col, epi_relu, stats, threads);
-        down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
+        if ph > 0 {
+            // One space-to-depth copy for both: the shortcut reads its pixels from conv1's
+            // phase planes.
+            let (phases, rest) = col.split_at_mut(ph);
+            let head = blk
+                .conv1
+                .s2d_head(a, h2, w2, phases, false)
+                .expect("s2d_phase_len > 0: it runs by space to depth");
+            head.forward_plane(p, rest, epi_relu, stats, threads);
+            let st = (epi_plain == Epilogue::BiasStats).then_some((&mut *stats3, &mut *rest));
+            if !head.shortcut(down, &mut r[..n], st, threads) {
+                down.forward(a, h2, w2, r, rest, epi_plain, stats3, threads);
+            }
+        } else {
+            blk.conv1
+                .forward(a, h2, w2, p, col, epi_relu, stats, threads);
+            down.forward(a, h2, w2, r, col, epi_plain, stats3, threads);
+        }
         if let (true, Some(g)) = (self.fuses_layer(&l2, h4, w4), g2) {
             // layer2.0's end and layer2.1 as one fused chain p → q (shortcut r).
             let stages = [

@@ -1371,20 +1371,28 @@ mod tests {
                         None,
                         &mut want_d,
                         &mut scratch,
-                        Epilogue::Bias,
+                        Epilogue::BiasStats,
                         &mut std,
                         th,
                         true,
                     );
-                    let mut got_d = vec![f32::NAN; 2 * plane];
-                    assert!(head.shortcut(&down, &mut got_d, threads));
-                    assert!(
-                        got_d
-                            .iter()
-                            .zip(&want_d)
-                            .all(|(a, b)| a.to_bits() == b.to_bits()),
-                        "case {n}: the shortcut from the phases differs"
-                    );
+                    for with_stats in [false, true] {
+                        let mut got_d = vec![f32::NAN; 2 * plane];
+                        let mut gst = ChannelStats::default();
+                        let mut rows = vec![f32::NAN; 2 * 2 * c * h];
+                        let st = with_stats.then_some((&mut gst, &mut rows[..]));
+                        assert!(head.shortcut(&down, &mut got_d, st, threads));
+                        assert!(
+                            got_d
+                                .iter()
+                                .zip(&want_d)
+                                .all(|(a, b)| a.to_bits() == b.to_bits()),
+                            "case {n}: the shortcut from the phases differs"
+                        );
+                        if with_stats {
+                            assert_eq!((&gst.sum, &gst.sumsq), (&std.sum, &std.sumsq));
+                        }
+                    }
                     let stages = [
                         super::Stage::head(&head, c),
                         convs[0].stage(Skip::Plane(&shortcut)),
