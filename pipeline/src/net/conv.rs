@@ -69,6 +69,22 @@ pub(crate) struct ChannelStats {
 }
 
 impl ChannelStats {
+    /// Sets the sums from the kernels' per-row partial sums `[2][c][rows]` (sums, then sums of
+    /// squares), added in f64.
+    pub(crate) fn add_rows(&mut self, rowstats: &[f32], c: usize, rows: usize) {
+        let (sums, sqs) = rowstats[..2 * c * rows].split_at(c * rows);
+        for o in 0..c {
+            self.sum[o] = sums[o * rows..(o + 1) * rows]
+                .iter()
+                .map(|&v| v as f64)
+                .sum();
+            self.sumsq[o] = sqs[o * rows..(o + 1) * rows]
+                .iter()
+                .map(|&v| v as f64)
+                .sum();
+        }
+    }
+
     pub(crate) fn reset(&mut self, c: usize) {
         self.sum.clear();
         self.sum.resize(c, 0.0);
@@ -660,11 +676,7 @@ impl Conv2d {
                 threads,
             );
             if want_stats {
-                let (sums, sqs) = rowstats.split_at(self.cout * ho);
-                for o in 0..self.cout {
-                    stats.sum[o] = sums[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
-                    stats.sumsq[o] = sqs[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
-                }
+                stats.add_rows(rowstats, self.cout, ho);
             }
             return;
         }
@@ -1013,11 +1025,7 @@ impl S2dHead<'_> {
             st.reset(conv.cout);
             // SAFETY: the [2][cout][ho] row sums written above (length checked).
             let r = unsafe { std::slice::from_raw_parts(r.0.cast_const(), 2 * conv.cout * ho) };
-            let (sums, sqs) = r.split_at(conv.cout * ho);
-            for o in 0..conv.cout {
-                st.sum[o] = sums[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
-                st.sumsq[o] = sqs[o * ho..(o + 1) * ho].iter().map(|&v| v as f64).sum();
-            }
+            st.add_rows(r, conv.cout, ho);
         }
         true
     }

@@ -1326,6 +1326,24 @@ mod tests {
             } else {
                 Vec::new()
             };
+            // Runs a chain on `input` and wants `want` bit for bit.
+            let run_chain = |stages: &[super::Stage],
+                             input: &[f32],
+                             want: &[f32],
+                             threads: Threads,
+                             what: &str| {
+                let mut scratch = vec![f32::NAN; chain_scratch_len(stages, &g, slots(threads))];
+                let mut y = vec![f32::NAN; plane];
+                forward_chain(stages, input, &g, &mut y, &mut scratch, threads);
+                for i in 0..plane {
+                    assert!(
+                        y[i].to_bits() == want[i].to_bits(),
+                        "case {n}, {what}, {threads:?}: out {i}: {} vs {}",
+                        y[i],
+                        want[i]
+                    );
+                }
+            };
             for threads in [Threads::Single, Threads::All] {
                 if head_case {
                     let mut phases = vec![f32::NAN; conv7.s2d_phase_len(2 * h, 2 * w)];
@@ -1339,18 +1357,7 @@ mod tests {
                         convs[2].stage(Skip::None),
                         convs[3].stage(Skip::Stage(2)),
                     ];
-                    let mut scratch =
-                        vec![f32::NAN; chain_scratch_len(&stages, &g, slots(threads))];
-                    let mut y = vec![f32::NAN; plane];
-                    forward_chain(&stages, &[], &g, &mut y, &mut scratch, threads);
-                    for i in 0..plane {
-                        assert!(
-                            y[i].to_bits() == want_h[i].to_bits(),
-                            "case {n}, headed chain, {threads:?}: out {i}: {} vs {}",
-                            y[i],
-                            want_h[i]
-                        );
-                    }
+                    run_chain(&stages, &[], &want_h, threads, "headed chain");
                 }
                 if head3_case {
                     let mut phases = vec![f32::NAN; conv3.s2d_phase_len(2 * h, 2 * w)];
@@ -1399,18 +1406,7 @@ mod tests {
                         convs[1].stage(Skip::None),
                         convs[2].stage(Skip::Stage(1)),
                     ];
-                    let mut scratch =
-                        vec![f32::NAN; chain_scratch_len(&stages, &g, slots(threads))];
-                    let mut y = vec![f32::NAN; plane];
-                    forward_chain(&stages, &[], &g, &mut y, &mut scratch, threads);
-                    for i in 0..plane {
-                        assert!(
-                            y[i].to_bits() == want_h3[i].to_bits(),
-                            "case {n}, 3x3/2-headed chain, {threads:?}: out {i}: {} vs {}",
-                            y[i],
-                            want_h3[i]
-                        );
-                    }
+                    run_chain(&stages, &[], &want_h3, threads, "3x3/2-headed chain");
                 }
                 let l1 = [
                     convs[0].stage(Skip::None),
@@ -1423,20 +1419,8 @@ mod tests {
                     convs[1].stage(Skip::None),
                     convs[2].stage(Skip::Stage(0)),
                 ];
-                for (stages, want) in [(&l1[..], &want1), (&l2[..], &want2)] {
-                    let mut scratch = vec![f32::NAN; chain_scratch_len(stages, &g, slots(threads))];
-                    let mut y = vec![f32::NAN; plane];
-                    forward_chain(stages, &x, &g, &mut y, &mut scratch, threads);
-                    for i in 0..plane {
-                        assert!(
-                            y[i].to_bits() == want[i].to_bits(),
-                            "case {n}, {} stages, {threads:?}: out {i}: {} vs {}",
-                            stages.len(),
-                            y[i],
-                            want[i]
-                        );
-                    }
-                }
+                run_chain(&l1, &x, &want1, threads, "layer1 chain");
+                run_chain(&l2, &x, &want2, threads, "layer2 chain");
             }
         }
     }
