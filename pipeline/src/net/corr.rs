@@ -8,6 +8,8 @@ pub const CORR_RADIUS: usize = 3;
 const WIN: usize = 2 * CORR_RADIUS + 1;
 /// Integer taps per axis the bilinear blend needs (`2R + 2`).
 const TAPS: usize = WIN + 1;
+// The row kernel of the correlation computes exactly 8 taps.
+const _: () = assert!(TAPS == 8);
 /// Correlation features per edge: `2 levels · 7 · 7 · 3 · 3` (network.md §6.3).
 pub const CORR_FEATURES: usize = 2 * WIN * WIN * 9;
 
@@ -167,13 +169,107 @@ fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-/// Dot product, with an AVX2/FMA version picked at run time.
+/// The dot products of `g` (`c` floats, `c` a multiple of 16) with the 8 consecutive
+/// `c`-vectors of `m` (one row of correlation taps), each summed exactly as [`dot_avx2`] sums:
+/// 16 lanes of fused multiply-adds over the chunks in order, then the lanes added in order from
+/// -0.0 (what `Iterator::sum` does). The 8 lane sums are independent chains instead of one
+/// out-of-line call per tap.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx512f")]
+fn row8_avx512(g: &[f32], m: &[f32], c: usize) -> [f32; 8] {
+    use std::arch::x86_64::*;
+    assert!(c.is_multiple_of(16) && g.len() >= c && m.len() >= 8 * c);
+    let mut r = [_mm512_setzero_ps(); 8];
+    for (t, acc) in r.iter_mut().enumerate() {
+        for j in (0..c).step_by(16) {
+            // SAFETY: j + 16 ≤ c ≤ g.len() and t·c + j + 16 ≤ 8c ≤ m.len() (asserted).
+            unsafe {
+                let x = _mm512_loadu_ps(g.as_ptr().add(j));
+                let y = _mm512_loadu_ps(m.as_ptr().add(t * c + j));
+                *acc = _mm512_fmadd_ps(x, y, *acc);
+            }
+        }
+    }
+    // Transpose the 8 × 16 lane sums so that lane l of all 8 taps is one 8-wide vector: a 4 × 4
+    // transpose inside each 128-bit lane (rows 0–3 and 4–7 apart), then 128-bit lanes paired.
+    let quad = |a: &[__m512]| -> [__m512; 4] {
+        let t0 = _mm512_unpacklo_ps(a[0], a[1]);
+        let t1 = _mm512_unpackhi_ps(a[0], a[1]);
+        let t2 = _mm512_unpacklo_ps(a[2], a[3]);
+        let t3 = _mm512_unpackhi_ps(a[2], a[3]);
+        [
+            _mm512_shuffle_ps::<0x44>(t0, t2),
+            _mm512_shuffle_ps::<0xEE>(t0, t2),
+            _mm512_shuffle_ps::<0x44>(t1, t3),
+            _mm512_shuffle_ps::<0xEE>(t1, t3),
+        ]
+    };
+    // lo[i], hi[i]: column 4j + i of rows 0–3 and 4–7 in 128-bit lane j.
+    let (lo, hi) = (quad(&r[..4]), quad(&r[4..]));
+    // SAFETY: plain loads of local index arrays.
+    let (i01, i23) = unsafe {
+        let a: [i32; 16] = [0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23];
+        let b: [i32; 16] = [8, 9, 10, 11, 24, 25, 26, 27, 12, 13, 14, 15, 28, 29, 30, 31];
+        (
+            _mm512_loadu_si512(a.as_ptr().cast()),
+            _mm512_loadu_si512(b.as_ptr().cast()),
+        )
+    };
+    let half = |v: __m512, upper: bool| -> __m256 {
+        if upper {
+            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(v)))
+        } else {
+            _mm512_castps512_ps256(v)
+        }
+    };
+    // col[l]: lane l of the 8 taps. [lo | hi] of 128-bit lane 0 is column i, of lane 1 column
+    // 4 + i, of lanes 2 and 3 columns 8 + i and 12 + i.
+    let mut col = [_mm256_setzero_ps(); 16];
+    for q in 0..4 {
+        let w01 = _mm512_permutex2var_ps(lo[q], i01, hi[q]);
+        let w23 = _mm512_permutex2var_ps(lo[q], i23, hi[q]);
+        col[q] = half(w01, false);
+        col[4 + q] = half(w01, true);
+        col[8 + q] = half(w23, false);
+        col[12 + q] = half(w23, true);
+    }
+    // The lanes added in order from −0.0, as `Iterator::sum` adds them.
+    let mut s = _mm256_set1_ps(-0.0);
+    for v in col {
+        s = _mm256_add_ps(s, v);
+    }
+    let mut out = [0.0f32; 8];
+    // SAFETY: 8 floats into `out`.
+    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
+    out
+}
+
+/// Dot product, with an AVX2/FMA version picked at run time (and an AVX-512 row of 8 taps).
 #[derive(Copy, Clone)]
-struct Dot(bool);
+struct Dot(bool, bool);
 
 impl Dot {
     fn detect() -> Dot {
-        Dot(super::fastmath::simd() >= super::fastmath::Simd::Avx2)
+        let simd = super::fastmath::simd();
+        Dot(
+            simd >= super::fastmath::Simd::Avx2,
+            simd >= super::fastmath::Simd::Avx512,
+        )
+    }
+
+    /// The 8 taps of one row, `m` holding their 8 consecutive `c`-vectors, into `out`: the
+    /// same values as 8 calls of [`Dot::dot`]. Returns false (and does nothing) where there is
+    /// no AVX-512 or `c` is not a multiple of 16.
+    #[inline]
+    fn row8(self, g: &[f32], m: &[f32], c: usize, out: &mut [f32]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if self.1 && c.is_multiple_of(16) {
+            // SAFETY: `detect` confirmed AVX-512F on this CPU.
+            out[..8].copy_from_slice(&unsafe { row8_avx512(g, m, c) });
+            return true;
+        }
+        let _ = (g, m, c, out);
+        false
     }
     #[inline]
     fn dot(self, a: &[f32], b: &[f32]) -> f32 {
@@ -244,6 +340,14 @@ pub fn correlation(
                 );
                 for ty in 0..TAPS {
                     let yy = by + ty as i64;
+                    let inside =
+                        yy >= 0 && yy < h as i64 && bx >= 0 && bx + TAPS as i64 <= w as i64;
+                    if inside {
+                        let m = &map[(yy as usize * w + bx as usize) * c..][..TAPS * c];
+                        if dot.row8(gv, m, c, &mut taps[ty * TAPS..(ty + 1) * TAPS]) {
+                            continue;
+                        }
+                    }
                     for tx in 0..TAPS {
                         let xx = bx + tx as i64;
                         taps[ty * TAPS + tx] =
@@ -382,6 +486,35 @@ mod tests {
         let r: f64 = a.iter().zip(&b).map(|(x, y)| *x as f64 * *y as f64).sum();
         assert!((Dot::detect().dot(&a, &b) as f64 - r).abs() < 1e-4);
         assert!((dot_scalar(&a, &b) as f64 - r).abs() < 1e-4);
+    }
+
+    /// The AVX-512 row of 8 taps gives each tap's [`dot_avx2`] value bit for bit (so the
+    /// correlation is the same with and without it), at the lite and official widths.
+    #[test]
+    fn row_of_taps_is_the_per_tap_dot_bit_for_bit() {
+        let dot = Dot::detect();
+        if !dot.1 {
+            eprintln!("no AVX-512 on this CPU (or SDEVO_SIMD): row test skipped");
+            return;
+        }
+        for (n, c) in [16usize, 32, 128].into_iter().enumerate() {
+            let g: Vec<f32> = (0..c).map(|i| ((i * 7 + n) as f32 * 0.37).sin()).collect();
+            let m: Vec<f32> = (0..8 * c)
+                .map(|i| ((i * 3 + n) as f32 * 0.11).cos())
+                .collect();
+            let mut row = [f32::NAN; 8];
+            assert!(dot.row8(&g, &m, c, &mut row));
+            for t in 0..8 {
+                let want = dot.dot(&g, &m[t * c..][..c]);
+                assert_eq!(row[t].to_bits(), want.to_bits(), "c {c}, tap {t}");
+            }
+        }
+        // A signed zero: every product −0 sums to −0 on both paths.
+        let g = vec![-0.0f32; 16];
+        let m = vec![1.0f32; 8 * 16];
+        let mut row = [f32::NAN; 8];
+        assert!(dot.row8(&g, &m, 16, &mut row));
+        assert_eq!(row[0].to_bits(), dot.dot(&g, &m[..16]).to_bits());
     }
 
     #[test]
