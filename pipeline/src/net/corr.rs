@@ -340,8 +340,9 @@ pub fn correlation(
                 );
                 for ty in 0..TAPS {
                     let yy = by + ty as i64;
+                    // (No `bx + TAPS`: far-off coordinates saturate to i64::MAX.)
                     let inside =
-                        yy >= 0 && yy < h as i64 && bx >= 0 && bx + TAPS as i64 <= w as i64;
+                        yy >= 0 && yy < h as i64 && bx >= 0 && bx <= w as i64 - TAPS as i64;
                     if inside {
                         let m = &map[(yy as usize * w + bx as usize) * c..][..TAPS * c];
                         if dot.row8(gv, m, c, &mut taps[ty * TAPS..(ty + 1) * TAPS]) {
@@ -515,6 +516,28 @@ mod tests {
         let mut row = [f32::NAN; 8];
         assert!(dot.row8(&g, &m, 16, &mut row));
         assert_eq!(row[0].to_bits(), dot.dot(&g, &m[..16]).to_bits());
+    }
+
+    /// Far-off finite coordinates (whose integer parts saturate) sample nothing: all zeros, no
+    /// panic, on the row kernel's width too.
+    #[test]
+    fn far_off_coordinates_give_zeros() {
+        let (c, h, w) = (16, 12, 20);
+        let fmap: Vec<f32> = (0..c * h * w).map(|i| (i % 13) as f32 - 6.0).collect();
+        let mut pyr = CorrPyramid::new(c, h, w);
+        pyr.build(&fmap);
+        let g = vec![1.0f32; 9 * c];
+        for v in [1e30f32, -1e30, 3e9, -3e9, f32::MAX, f32::MIN] {
+            for (cx, cy) in [(v, 5.0), (5.0, v), (v, v)] {
+                let mut coords = [0.0f32; 18];
+                coords[..9].fill(cx);
+                coords[9..].fill(cy);
+                let mut out = vec![f32::NAN; CORR_FEATURES];
+                let e = [CorrEdge { patch: 0, frame: 0 }];
+                correlation(&g, &[&pyr], &e, &coords, &mut out);
+                assert!(out.iter().all(|&x| x == 0.0), "({cx}, {cy})");
+            }
+        }
     }
 
     #[test]
