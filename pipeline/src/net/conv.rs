@@ -463,19 +463,43 @@ impl Conv2d {
             assert!(r.len() >= 2 * self.cout * ho);
             SendPtr(r.as_mut_ptr())
         });
+        // SAFETY: `is_wide` checked AVX-512F at construction; the asserts above bound every
+        // index the kernel forms.
+        unsafe { self.wide_rows(padded, hp, wp, out_ptr, stats_ptr, ho, wo, relu, threads) };
+    }
+
+    /// The AVX-512 kernel over output rows `0..ho` into the whole plane behind `out` (and the
+    /// row sums behind `stats`), rows split over `threads`.
+    ///
+    /// # Safety
+    /// As [`wide::avx512`]'s contract for every row range: AVX-512F present, every input row
+    /// the kernel reads (and prefetches) inside `padded`, `out` holding `cout·ho·wo` floats
+    /// and `stats` (when given) `2·cout·ho`.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn wide_rows(
+        &self,
+        padded: &[f32],
+        hp: usize,
+        wp: usize,
+        out: SendPtr,
+        stats: Option<SendPtr>,
+        ho: usize,
+        wo: usize,
+        relu: bool,
+        threads: Threads,
+    ) {
         let run = |y0: usize, y1: usize| {
             #[cfg(target_arch = "x86_64")]
-            // SAFETY: `is_wide` checked AVX-512F at construction; the asserts above bound every
-            // index the kernel forms; row ranges of different calls are disjoint, so the writes
-            // through `out_ptr` never overlap.
+            // SAFETY: the caller's contract; row ranges of different calls are disjoint, so
+            // the writes through `out` and `stats` never overlap.
             unsafe {
                 wide::avx512(
                     self,
                     padded,
                     hp,
                     wp,
-                    out_ptr,
-                    stats_ptr,
+                    out,
+                    stats,
                     ho,
                     wo,
                     y0,
@@ -485,7 +509,7 @@ impl Conv2d {
                 )
             };
             #[cfg(not(target_arch = "x86_64"))]
-            let _ = (y0, y1, relu, &out_ptr, &stats_ptr);
+            let _ = (y0, y1, relu, &out, &stats, padded, hp, wp, wo);
         };
         par_rows(0, ho, threads.par(), &run);
     }
@@ -996,31 +1020,10 @@ impl S2dHead<'_> {
             Some((st, r)) => (Some(st), Some(SendPtr(r.as_mut_ptr()))),
             None => (None, None),
         };
-        let run = |y0: usize, y1: usize| {
-            #[cfg(target_arch = "x86_64")]
-            // SAFETY: `is_wide` checked AVX-512F; the kernel reads rows c·4hq + oy (oy < ho,
-            // and its prefetch row oy + 1 < hq) of `wq` floats, inside `phases` (asserted); the
-            // row sums hold [2][cout][ho] (checked); row ranges of different calls are disjoint.
-            unsafe {
-                wide::avx512(
-                    conv,
-                    phases,
-                    4 * hq,
-                    wq,
-                    out_ptr,
-                    rows,
-                    ho,
-                    wo,
-                    y0,
-                    y1,
-                    false,
-                    (ho * wo, usize::MAX),
-                )
-            };
-            #[cfg(not(target_arch = "x86_64"))]
-            let _ = (y0, y1, &out_ptr, phases, &rows);
-        };
-        par_rows(0, ho, threads.par(), &run);
+        // SAFETY: `is_wide` checked AVX-512F; the kernel reads rows c·4hq + oy (oy < ho, and
+        // its prefetch row oy + 1 < hq) of `wq` floats, inside `phases` (asserted); `out` and
+        // the row sums are sized (checked in `fits`).
+        unsafe { conv.wide_rows(phases, 4 * hq, wq, out_ptr, rows, ho, wo, false, threads) };
         if let (Some(st), Some(r)) = (stats, rows) {
             st.reset(conv.cout);
             // SAFETY: the [2][cout][ho] row sums written above (length checked).
