@@ -1,5 +1,6 @@
 //! `BasicEncoder4Evs` (fnet / inet) and the patch `Scorer` (spec/network.md §2, §3).
 
+use super::buf::AlignedBuf;
 use super::conv::{ChannelStats, Conv2d, Epilogue, instance_norm_apply};
 use super::gemm::Threads;
 use super::winograd::{self, Skip};
@@ -38,9 +39,9 @@ pub struct Encoder {
 pub struct EncoderScratch {
     h: usize,
     w: usize,
-    half: [Vec<f32>; 3],
-    quarter: [Vec<f32>; 3],
-    col: Vec<f32>,
+    half: [AlignedBuf; 3],
+    quarter: [AlignedBuf; 3],
+    col: AlignedBuf,
     stats: ChannelStats,
     stats2: ChannelStats,
     stats3: ChannelStats,
@@ -105,7 +106,7 @@ impl Encoder {
         if !self.fuses_layer(&convs, h2, w2) {
             return 0;
         }
-        let ph = self.conv1.s2d_phase_len(h, w);
+        let ph = lines(self.conv1.s2d_phase_len(h, w));
         if ph > 0 {
             return ph + Conv2d::chain_scratch_len(self.conv1.cout, &convs, h2, w2, threads);
         }
@@ -123,7 +124,7 @@ impl Encoder {
         if !self.fuses_layer(&convs, h4, w4) {
             return 0;
         }
-        let ph = c1.s2d_phase_len(h2, w2);
+        let ph = lines(c1.s2d_phase_len(h2, w2));
         let head = if ph > 0 { c1.cout } else { 0 };
         // Behind the phases, the shortcut may need its own scratch before the chain runs.
         let down = self.layer2[0]
@@ -153,7 +154,7 @@ impl Encoder {
             self.layer1_chain_scratch(h, w, threads),
             // layer2.0's shared phase planes, then the shortcut's own scratch if it cannot read
             // them.
-            self.layer2[0].conv1.s2d_phase_len(h2, w2)
+            lines(self.layer2[0].conv1.s2d_phase_len(h2, w2))
                 + self.layer2[0]
                     .down
                     .as_ref()
@@ -164,18 +165,12 @@ impl Encoder {
         .max()
         .unwrap_or(0);
         for b in &mut s.half {
-            if b.len() < need_half {
-                b.resize(need_half, 0.0);
-            }
+            b.grow(need_half);
         }
         for b in &mut s.quarter {
-            if b.len() < need_q {
-                b.resize(need_q, 0.0);
-            }
+            b.grow(need_q);
         }
-        if s.col.len() < col {
-            s.col.resize(col, 0.0);
-        }
+        s.col.grow(col);
         s.h = h;
         s.w = w;
     }
@@ -239,7 +234,7 @@ impl Encoder {
         let fused1 = self.fuses_layer(&l1, h2, w2);
         let g1 = Conv2d::chain_geom(&l1, h2, w2);
         let mut a_raw = false;
-        let ph = self.conv1.s2d_phase_len(h, w);
+        let ph = lines(self.conv1.s2d_phase_len(h, w));
         if let (true, Some(g), true) = (fused1, g1, ph > 0) {
             // Without norm: conv1 (by space to depth) heads layer1's fused chain x → a, so its
             // output never leaves the row rings either.
@@ -319,7 +314,7 @@ impl Encoder {
             .expect("layer2.0 always has a downsample (checked at load)");
         let l2 = self.layer2_convs();
         let g2 = Conv2d::chain_geom(&l2, h4, w4);
-        let ph = blk.conv1.s2d_phase_len(h2, w2);
+        let ph = lines(blk.conv1.s2d_phase_len(h2, w2));
         if let (true, Some(g), true) = (self.fuses_layer(&l2, h4, w4), g2, ph > 0) {
             // Without norm: layer2.0's stride-2 conv1 (by space to depth) heads the fused chain
             // of its block's end and layer2.1, a → q (shortcut r).
@@ -413,6 +408,12 @@ impl Encoder {
     }
 }
 
+/// `n` floats rounded up to whole 64-byte lines: the phase planes at the front of the scratch
+/// end there, so what follows them starts on a line too ([`AlignedBuf`]).
+fn lines(n: usize) -> usize {
+    n.div_ceil(16) * 16
+}
+
 /// `y ← ReLU(s' + ReLU(N(y)))` with `s' = N3(s)` when shortcut stats are given, else `s`;
 /// with `skip_relu`, `s' = ReLU(N3(s))`.
 fn residual_finish(
@@ -456,8 +457,8 @@ pub struct Scorer {
 /// Reusable buffers for one scorer pass.
 #[derive(Debug, Default)]
 pub struct ScorerScratch {
-    bufs: [Vec<f32>; 4],
-    col: Vec<f32>,
+    bufs: [AlignedBuf; 4],
+    col: AlignedBuf,
     stats: ChannelStats,
 }
 
@@ -511,14 +512,9 @@ impl Scorer {
             col = col.max(c.scratch_len(hh, ww, threads));
             (hh, ww) = c.out_size(hh, ww).expect("caller checked the input size");
             sizes[i] = (hh, ww);
-            let need = c.cout * hh * ww;
-            if s.bufs[i].len() < need {
-                s.bufs[i].resize(need, 0.0);
-            }
+            s.bufs[i].grow(c.cout * hh * ww);
         }
-        if s.col.len() < col {
-            s.col.resize(col, 0.0);
-        }
+        s.col.grow(col);
         let ScorerScratch { bufs, col, stats } = s;
         let (mut ih, mut iw) = (h, w);
         for i in 0..4 {

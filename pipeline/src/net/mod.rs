@@ -6,6 +6,7 @@
 //! never opens one. Dense math runs on faer's GEMM, which may split a GEMM over rayon's global
 //! pool ([`Threads::All`]); nothing here spawns threads of its own.
 
+mod buf;
 mod conv;
 mod corr;
 mod encoder;
