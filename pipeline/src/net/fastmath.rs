@@ -65,6 +65,23 @@ pub(crate) fn simd() -> Simd {
     })
 }
 
+/// Prefetches the cache line of `p` with intent to write (`PREFETCHW`: the line arrives owned,
+/// so the stores that follow need no read for ownership of their own). Only called from the
+/// AVX-512 kernels: every CPU with AVX-512 has the instruction (CPUID `PRFCHW`). A prefetch never faults and has no other effect, so any address is allowed.
+#[cfg(target_arch = "x86_64")]
+#[inline(always)]
+pub(crate) fn prefetch_write(p: *mut f32) {
+    // SAFETY: PREFETCHW reads no memory architecturally, writes none, cannot fault and leaves
+    // the flags alone (the options say so).
+    unsafe {
+        std::arch::asm!(
+            "prefetchw [{p}]",
+            p = in(reg) p,
+            options(nostack, preserves_flags, readonly)
+        )
+    };
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -534,6 +534,7 @@ fn par_slots(
 
 #[cfg(target_arch = "x86_64")]
 mod avx512 {
+    use super::super::fastmath::prefetch_write;
     use super::{ChannelStats, Geom, Layout, MB_STRIDE, NT, Ptrs, XI, slot_len, v_stride};
     use std::arch::x86_64::*;
 
@@ -692,6 +693,24 @@ mod avx512 {
         }
     }
 
+    /// Output rows of tile row `t` (of every channel of a whole-plane output) towards L1 for
+    /// writing, one tile row ahead: the `4·cout` row streams of a plane far larger than L2 are
+    /// too many for the hardware prefetcher, and the masked stores of the output transform
+    /// would otherwise wait on each line's read for ownership (measured: 5–10 % of a
+    /// full-plane layer at 16–64 channels).
+    #[target_feature(enable = "avx512f")]
+    fn prefetch_out_rows(ptrs: Ptrs, cout: usize, g: &Geom, t: usize) {
+        let (y0, y1) = (4 * t, (4 * t + 4).min(g.ho));
+        for c in 0..cout {
+            for y in y0..y1 {
+                let row = ptrs.out_lay.row(c, y, g.wo);
+                for x in (0..g.wo).step_by(16) {
+                    prefetch_write(ptrs.out.wrapping_add(row + x));
+                }
+            }
+        }
+    }
+
     /// The whole scratch slot `slot` (`slot_len(cin, g)` floats: the padded rows, then the
     /// transformed input, then the products).
     ///
@@ -739,7 +758,9 @@ mod avx512 {
         let mb = unsafe { v.add(XI * v_stride(cin)) };
         {
             pad_deinterleave(input, lay, cin, g, pre, ty, padded);
-            let padded: &[f32] = padded;
+            if ptrs.out_lay.ring >= g.ho {
+                prefetch_out_rows(ptrs, cout, g, ty + 1);
+            }
             if stats {
                 for o in 0..cout {
                     // SAFETY: row stats are [2][cout][nty]; tile row `ty` is this call's.
