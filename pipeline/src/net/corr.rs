@@ -151,29 +151,20 @@ fn dot_scalar(a: &[f32], b: &[f32]) -> f32 {
     s
 }
 
-#[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
-    let mut acc = [0.0f32; 16];
-    let (ac, ar) = a.split_at(a.len() / 16 * 16);
-    let (bc, br) = b.split_at(ac.len());
-    for (x, y) in ac.chunks_exact(16).zip(bc.chunks_exact(16)) {
-        for l in 0..16 {
-            acc[l] = x[l].mul_add(y[l], acc[l]);
-        }
-    }
-    let mut s = acc.iter().sum::<f32>();
-    for (x, y) in ar.iter().zip(br) {
-        s += x * y;
-    }
-    s
+/// The sum of 16 lanes in the fixed tree order that [`row8_avx512`]'s shuffles give:
+/// `q_j = (a[4j] + a[4j+2]) + (a[4j+1] + a[4j+3])`, then `(q_0 + q_2) + (q_1 + q_3)`.
+#[inline(always)]
+fn lane_tree(a: &[f32; 16]) -> f32 {
+    let q = |j: usize| (a[4 * j] + a[4 * j + 2]) + (a[4 * j + 1] + a[4 * j + 3]);
+    (q(0) + q(2)) + (q(1) + q(3))
 }
 
 /// The dot products of `g` (`c` floats, `c` a multiple of 16) with the 8 consecutive
 /// `c`-vectors of `m` (one row of correlation taps), each summed exactly as [`dot_avx2`] sums:
-/// 16 lanes of fused multiply-adds over the chunks in order, then the lanes added in order from
-/// -0.0 (what `Iterator::sum` does). The 8 lane sums are independent chains instead of one
-/// out-of-line call per tap.
+/// 16 lanes of fused multiply-adds over the chunks in order, then the lanes added in
+/// [`lane_tree`]'s order. The 8 lane sums are independent chains instead of one out-of-line
+/// call per tap, and the 8 reductions share their shuffles: 14 shuffles and 11 adds for the 8
+/// taps, where adding each tap's lanes one by one took a transpose and a 16-add chain.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx512f")]
 fn row8_avx512(g: &[f32], m: &[f32], c: usize) -> [f32; 8] {
@@ -190,58 +181,101 @@ fn row8_avx512(g: &[f32], m: &[f32], c: usize) -> [f32; 8] {
             }
         }
     }
-    // Transpose the 8 × 16 lane sums so that lane l of all 8 taps is one 8-wide vector: a 4 × 4
-    // transpose inside each 128-bit lane (rows 0–3 and 4–7 apart), then 128-bit lanes paired.
-    let quad = |a: &[__m512]| -> [__m512; 4] {
-        let t0 = _mm512_unpacklo_ps(a[0], a[1]);
-        let t1 = _mm512_unpackhi_ps(a[0], a[1]);
-        let t2 = _mm512_unpacklo_ps(a[2], a[3]);
-        let t3 = _mm512_unpackhi_ps(a[2], a[3]);
-        [
-            _mm512_shuffle_ps::<0x44>(t0, t2),
-            _mm512_shuffle_ps::<0xEE>(t0, t2),
-            _mm512_shuffle_ps::<0x44>(t1, t3),
-            _mm512_shuffle_ps::<0xEE>(t1, t3),
-        ]
-    };
-    // lo[i], hi[i]: column 4j + i of rows 0–3 and 4–7 in 128-bit lane j.
-    let (lo, hi) = (quad(&r[..4]), quad(&r[4..]));
-    // SAFETY: plain loads of local index arrays.
-    let (i01, i23) = unsafe {
-        let a: [i32; 16] = [0, 1, 2, 3, 16, 17, 18, 19, 4, 5, 6, 7, 20, 21, 22, 23];
-        let b: [i32; 16] = [8, 9, 10, 11, 24, 25, 26, 27, 12, 13, 14, 15, 28, 29, 30, 31];
-        (
-            _mm512_loadu_si512(a.as_ptr().cast()),
-            _mm512_loadu_si512(b.as_ptr().cast()),
+    // Taps t and t + 1, in each 128-bit lane j: [a_t[4j] + a_t[4j+2], a_{t+1}[4j] +
+    // a_{t+1}[4j+2], a_t[4j+1] + a_t[4j+3], a_{t+1}[4j+1] + a_{t+1}[4j+3]].
+    let pair =
+        |a: __m512, b: __m512| _mm512_add_ps(_mm512_unpacklo_ps(a, b), _mm512_unpackhi_ps(a, b));
+    // Taps t .. t + 4, in each 128-bit lane j: their q_j.
+    let quad = |p: __m512, q: __m512| {
+        _mm512_add_ps(
+            _mm512_shuffle_ps::<0x44>(p, q),
+            _mm512_shuffle_ps::<0xEE>(p, q),
         )
     };
-    let half = |v: __m512, upper: bool| -> __m256 {
-        if upper {
-            _mm256_castpd_ps(_mm512_extractf64x4_pd::<1>(_mm512_castps_pd(v)))
-        } else {
-            _mm512_castps512_ps256(v)
-        }
-    };
-    // col[l]: lane l of the 8 taps. [lo | hi] of 128-bit lane 0 is column i, of lane 1 column
-    // 4 + i, of lanes 2 and 3 columns 8 + i and 12 + i.
-    let mut col = [_mm256_setzero_ps(); 16];
-    for q in 0..4 {
-        let w01 = _mm512_permutex2var_ps(lo[q], i01, hi[q]);
-        let w23 = _mm512_permutex2var_ps(lo[q], i23, hi[q]);
-        col[q] = half(w01, false);
-        col[4 + q] = half(w01, true);
-        col[8 + q] = half(w23, false);
-        col[12 + q] = half(w23, true);
-    }
-    // The lanes added in order from −0.0, as `Iterator::sum` adds them.
-    let mut s = _mm256_set1_ps(-0.0);
-    for v in col {
-        s = _mm256_add_ps(s, v);
-    }
+    let q03 = quad(pair(r[0], r[1]), pair(r[2], r[3]));
+    let q47 = quad(pair(r[4], r[5]), pair(r[6], r[7]));
+    // 128-bit lanes: [q_0 + q_2, q_1 + q_3] of taps 0–3, then the same of taps 4–7.
+    let z = _mm512_add_ps(
+        _mm512_shuffle_f32x4::<0x44>(q03, q47),
+        _mm512_shuffle_f32x4::<0xEE>(q03, q47),
+    );
+    let lo = _mm_add_ps(
+        _mm512_extractf32x4_ps::<0>(z),
+        _mm512_extractf32x4_ps::<1>(z),
+    );
+    let hi = _mm_add_ps(
+        _mm512_extractf32x4_ps::<2>(z),
+        _mm512_extractf32x4_ps::<3>(z),
+    );
     let mut out = [0.0f32; 8];
-    // SAFETY: 8 floats into `out`.
-    unsafe { _mm256_storeu_ps(out.as_mut_ptr(), s) };
+    // SAFETY: 4 + 4 floats into `out`.
+    unsafe {
+        _mm_storeu_ps(out.as_mut_ptr(), lo);
+        _mm_storeu_ps(out.as_mut_ptr().add(4), hi);
+    }
     out
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+fn dot_avx2(a: &[f32], b: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 16];
+    let (ac, ar) = a.split_at(a.len() / 16 * 16);
+    let (bc, br) = b.split_at(ac.len());
+    for (x, y) in ac.chunks_exact(16).zip(bc.chunks_exact(16)) {
+        for l in 0..16 {
+            acc[l] = x[l].mul_add(y[l], acc[l]);
+        }
+    }
+    let mut s = lane_tree(&acc);
+    for (x, y) in ar.iter().zip(br) {
+        s += x * y;
+    }
+    s
+}
+
+/// The bilinear blend of an 8×8 tap grid into the 7×7 window, written at `o[(ox·7 + oy)·18]`
+/// (the layout of §6.3 seen from one patch pixel and level): `((w00·t + w01·t₊ₓ) + w10·t₊ᵧ)
+/// + w11·t₊ₓ₊ᵧ`.
+fn blend_scalar(w: [f32; 4], taps: &[f32; TAPS * TAPS + TAPS], o: &mut [f32]) {
+    let [w00, w01, w10, w11] = w;
+    for oyi in 0..WIN {
+        for oxi in 0..WIN {
+            let t = oyi * TAPS + oxi;
+            let v =
+                w00 * taps[t] + w01 * taps[t + 1] + w10 * taps[t + TAPS] + w11 * taps[t + TAPS + 1];
+            o[(oxi * WIN + oyi) * 18] = v;
+        }
+    }
+}
+
+/// [`Dot::blend`] on AVX2: row `oy` of the window is `((w00·t[oy] + w01·t[oy]₊₁) + w10·t[oy+1])
+/// + w11·t[oy+1]₊₁` over 8 lanes (`₊₁`: shifted by one tap), of which the first 7 are stored.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+fn blend_avx2(w: [f32; 4], taps: &[f32; TAPS * TAPS + TAPS], o: &mut [f32]) {
+    use std::arch::x86_64::*;
+    assert!(o.len() > (WIN * WIN - 1) * 18);
+    let [w00, w01, w10, w11] = w.map(|v| _mm256_set1_ps(v));
+    let t = taps.as_ptr();
+    for oy in 0..WIN {
+        // SAFETY: row oy + 1 ≤ 7 and its shifted load end at 8·8 + 1 + 8 ≤ taps.len() = 72.
+        let v = unsafe {
+            let r0 = _mm256_loadu_ps(t.add(oy * TAPS));
+            let r0s = _mm256_loadu_ps(t.add(oy * TAPS + 1));
+            let r1 = _mm256_loadu_ps(t.add((oy + 1) * TAPS));
+            let r1s = _mm256_loadu_ps(t.add((oy + 1) * TAPS + 1));
+            let a = _mm256_add_ps(_mm256_mul_ps(w00, r0), _mm256_mul_ps(w01, r0s));
+            let b = _mm256_add_ps(a, _mm256_mul_ps(w10, r1));
+            _mm256_add_ps(b, _mm256_mul_ps(w11, r1s))
+        };
+        let mut lanes = [0.0f32; 8];
+        // SAFETY: 8 floats into `lanes`.
+        unsafe { _mm256_storeu_ps(lanes.as_mut_ptr(), v) };
+        for (ox, &l) in lanes[..WIN].iter().enumerate() {
+            o[(ox * WIN + oy) * 18] = l;
+        }
+    }
 }
 
 /// Dot product, with an AVX2/FMA version picked at run time (and an AVX-512 row of 8 taps).
@@ -271,6 +305,21 @@ impl Dot {
         let _ = (g, m, c, out);
         false
     }
+    /// [`blend_scalar`] (the tap grid's rows of 8, one row of slack after them) 7 taps per
+    /// vector: the same products and sums in the same order (no fused multiply-adds), so the
+    /// same bits. Returns false (and does nothing) without AVX2.
+    #[inline]
+    fn blend(self, w: [f32; 4], taps: &[f32; TAPS * TAPS + TAPS], o: &mut [f32]) -> bool {
+        #[cfg(target_arch = "x86_64")]
+        if self.0 && o.len() > (WIN * WIN - 1) * 18 {
+            // SAFETY: `detect` confirmed AVX2 on this CPU; `o` is long enough (checked).
+            unsafe { blend_avx2(w, taps, o) };
+            return true;
+        }
+        let _ = (w, taps, o);
+        false
+    }
+
     #[inline]
     fn dot(self, a: &[f32], b: &[f32]) -> f32 {
         #[cfg(target_arch = "x86_64")]
@@ -311,8 +360,17 @@ pub fn correlation(
 ) {
     let dot = Dot::detect();
     assert!(coords.len() >= edges.len() * 18 && out.len() >= edges.len() * CORR_FEATURES);
-    let mut taps = [0.0f32; TAPS * TAPS];
+    // One row of slack: the vector blend reads one tap past the last row (into lanes it drops).
+    let mut taps = [0.0f32; TAPS * TAPS + TAPS];
     for (e, edge) in edges.iter().enumerate() {
+        if let Some(next) = edges.get(e + 1) {
+            prefetch_edge(
+                gmap,
+                pyramids[next.frame],
+                next,
+                &coords[(e + 1) * 18..][..18],
+            );
+        }
         let pyr = pyramids[edge.frame];
         let c = pyr.c;
         let g = &gmap[edge.patch * 9 * c..][..9 * c];
@@ -365,19 +423,66 @@ pub fn correlation(
                     fy * (1.0 - fx),
                     fy * fx,
                 );
-                for oyi in 0..WIN {
-                    for oxi in 0..WIN {
-                        let t = oyi * TAPS + oxi;
-                        let v = w00 * taps[t]
-                            + w01 * taps[t + 1]
-                            + w10 * taps[t + TAPS]
-                            + w11 * taps[t + TAPS + 1];
-                        o[((oxi * WIN + oyi) * 9 + p) * 2 + lvl] = v;
-                    }
+                let w = [w00, w01, w10, w11];
+                if !dot.blend(w, &taps, &mut o[p * 2 + lvl..]) {
+                    blend_scalar(w, &taps, &mut o[p * 2 + lvl..]);
                 }
             }
         }
     }
+}
+
+/// Asks the cache for what the correlation of `edge` will read, while the edge before it is
+/// computed: its source patch and, at both levels, the rows of the target pyramid around the
+/// patch centre's window (`R + 2` pixels either side, which covers the 3×3 patch's other
+/// pixels unless the patch is stretched by more than a pixel). The pyramids of the ring are far
+/// larger than the caches and each edge reads a few hundred lines in short row pieces, which
+/// the hardware prefetcher does not guess; without this the correlation waits on memory.
+/// Prefetches have no other effect, so the result is the same bits.
+#[inline]
+fn prefetch_edge(gmap: &[f32], pyr: &CorrPyramid, edge: &CorrEdge, xy: &[f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        use std::arch::x86_64::{_MM_HINT_T1, _mm_prefetch};
+        let line = |s: &[f32]| {
+            for i in (0..s.len()).step_by(16) {
+                // SAFETY: `i` indexes inside `s`; a prefetch has no other effect.
+                unsafe { _mm_prefetch::<_MM_HINT_T1>(s.as_ptr().add(i).cast()) };
+            }
+        };
+        let c = pyr.c;
+        if let Some(g) = gmap.get(edge.patch * 9 * c..(edge.patch + 1) * 9 * c) {
+            line(g);
+        }
+        let (x, y) = (xy[4], xy[13]);
+        if !(x.is_finite() && y.is_finite()) {
+            return;
+        }
+        let reach = CORR_RADIUS as f32 + 2.0;
+        for lvl in 0..2 {
+            let (map, h, w) = pyr.level(lvl);
+            let scale = if lvl == 0 { 1.0 } else { 0.25 };
+            let (x, y) = (x * scale, y * scale);
+            // Float bounds first (any finite value), then clamped into the map.
+            let clamp = |v: f32, n: usize| v.clamp(0.0, n as f32) as usize;
+            let (x0, x1) = (
+                clamp((x - reach).floor(), w),
+                clamp((x + reach + 1.0).floor(), w),
+            );
+            let (y0, y1) = (
+                clamp((y - reach).floor(), h),
+                clamp((y + reach + 1.0).floor(), h),
+            );
+            if x0 >= x1 {
+                continue;
+            }
+            for yy in y0..y1 {
+                line(&map[(yy * w + x0) * c..(yy * w + x1) * c]);
+            }
+        }
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (gmap, pyr, edge, xy);
 }
 
 /// [`correlation`] with its edges split between the threads of `threads` (halves, recursively,
@@ -516,6 +621,34 @@ mod tests {
         let mut row = [f32::NAN; 8];
         assert!(dot.row8(&g, &m, 16, &mut row));
         assert_eq!(row[0].to_bits(), dot.dot(&g, &m[..16]).to_bits());
+    }
+
+    /// The vector blend gives the scalar blend's bits, and writes nothing else.
+    #[test]
+    fn vector_blend_is_the_scalar_blend_bit_for_bit() {
+        let dot = Dot::detect();
+        if !dot.0 {
+            eprintln!("no AVX2 on this CPU (or SDEVO_SIMD): blend test skipped");
+            return;
+        }
+        let mut taps = [0.0f32; TAPS * TAPS + TAPS];
+        for (i, t) in taps.iter_mut().enumerate() {
+            *t = ((i * 37 % 101) as f32 * 0.173).sin() * 3.0;
+        }
+        for (fx, fy) in [(0.0f32, 0.0f32), (0.3, 0.7), (0.999, 0.001), (0.5, 0.25)] {
+            let w = [
+                (1.0 - fy) * (1.0 - fx),
+                (1.0 - fy) * fx,
+                fy * (1.0 - fx),
+                fy * fx,
+            ];
+            let (mut a, mut b) = (vec![f32::NAN; CORR_FEATURES], vec![f32::NAN; CORR_FEATURES]);
+            assert!(dot.blend(w, &taps, &mut a[5..]));
+            blend_scalar(w, &taps, &mut b[5..]);
+            for (i, (x, y)) in a.iter().zip(&b).enumerate() {
+                assert_eq!(x.to_bits(), y.to_bits(), "feature {i} at ({fx}, {fy})");
+            }
+        }
     }
 
     /// Far-off finite coordinates (whose integer parts saturate) sample nothing: all zeros, no
