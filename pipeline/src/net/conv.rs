@@ -1,12 +1,14 @@
 //! 2-D convolution, with the bias, ReLU and instance-norm statistics fused into the pass that
 //! writes each output tile (while it is still in cache). Paths, picked per layer and CPU:
 //!
-//! - AVX-512, stride-1 3×3 with ≥ 16 output and ≥ 8 input channels: Winograd F(4×4, 3×3)
+//! - AVX-512, stride-1 3×3 with ≥ 16 output and ≥ 16 input channels: Winograd F(4×4, 3×3)
 //!   (`winograd.rs`; off with `SDEVO_WINOGRAD=0` or [`super::set_winograd`]);
-//! - AVX-512, other stride-1 convolutions and strided 1×1 ones with ≥ 16 output channels: a
-//!   direct register-blocked kernel over the zero-padded input (`wide`); stride-2 convolutions
-//!   with k ≥ 3 run on it as stride-1 ones over the input's 2×2 phases (space to depth);
-//! - ≤ 8 output channels without padding: direct row loops (`direct`, AVX2 or portable);
+//! - AVX-512, other stride-1 convolutions and strided 1×1 ones with a multiple of 8 output
+//!   channels (outputs ≥ 32 wide): a direct register-blocked kernel over the zero-padded input
+//!   (`wide`); stride-2 convolutions with k ≥ 3 and ≥ 16 output channels run on it as stride-1
+//!   ones over the input's 2×2 phases (space to depth);
+//! - other convolutions with ≤ 8 output channels, without padding: direct row loops (`direct`,
+//!   AVX2 or portable);
 //! - everything else (and every CPU without AVX-512): cache-blocked im2col + faer GEMM.
 //!
 //! Layout everywhere: planar `[channel][row][col]` f32, batch 1.
@@ -367,7 +369,15 @@ impl Conv2d {
         self.cout <= 8 && self.stride == 1 && self.pad == 0
     }
 
-    /// Stride-1 convolutions with a multiple of 8 (≥ 16) output channels on a CPU with AVX-512:
+    /// Whether the direct row loops run this convolution for an `h × w` input: few output
+    /// channels, where the AVX-512 kernel does not take it (8 output channels with outputs at
+    /// least 32 wide go to the AVX-512 kernel: one pass of 8 channels × 32 pixels, with the
+    /// bias and ReLU fused, ~2× the AVX2 loops on the scorer's first layer).
+    fn runs_direct(&self, h: usize, w: usize) -> bool {
+        self.is_direct() && !self.runs_wide(h, w)
+    }
+
+    /// Stride-1 convolutions with a multiple of 8 output channels on a CPU with AVX-512:
     /// a direct (implicit-GEMM) kernel on a zero-padded copy of the input. Reading input rows
     /// in place needs no im2col, and its 8-channel × 32-pixel register tile keeps both FMA
     /// ports busy (faer's GEMM reaches ~70 GFLOP/s on the 32-channel shapes, this ~100+).
@@ -377,7 +387,7 @@ impl Conv2d {
     /// on their short (`cin` = 32 or 64) reductions over strided pixel bands.
     fn is_wide(&self) -> bool {
         (self.stride == 1 || (self.k == 1 && self.pad == 0))
-            && self.cout >= 16
+            && self.cout >= 8
             && self.cout.is_multiple_of(8)
             && has_avx512()
     }
@@ -403,10 +413,12 @@ impl Conv2d {
         (wo >= 32).then_some((ho + inner.k - 1, wo + inner.k - 1))
     }
 
-    /// 3×3 stride-1 convolutions the AVX-512 kernel would run, with ≥ 8 input channels: these
-    /// can run as Winograd F(4×4, 3×3) (`winograd.rs`), 4× fewer multiplies.
+    /// 3×3 stride-1 convolutions the AVX-512 kernel would run, with ≥ 16 input and output
+    /// channels: these can run as Winograd F(4×4, 3×3) (`winograd.rs`), 4× fewer multiplies.
+    /// With 8 input channels (the scorer's second layer) the transforms outweigh the saving:
+    /// the direct kernel ran it 1.4× faster (one thread, 478×638).
     fn is_winograd(&self) -> bool {
-        self.is_wide() && self.k == 3 && self.cin >= 8
+        self.is_wide() && self.k == 3 && self.cin >= 16 && self.cout >= 16
     }
 
     /// The Winograd geometry when this convolution runs as Winograd for an `h × w` input: it is
@@ -522,7 +534,7 @@ impl Conv2d {
 
     /// [`Conv2d::scratch_len`] with the Winograd switch given.
     pub(crate) fn scratch_len_if(&self, h: usize, w: usize, threads: Threads, wino: bool) -> usize {
-        if (self.is_pointwise() && !self.is_wide()) || self.is_direct() {
+        if (self.is_pointwise() && !self.is_wide()) || self.runs_direct(h, w) {
             return 0;
         }
         if let Some(g) = self.winograd_geom_if(h, w, wino) {
@@ -655,7 +667,7 @@ impl Conv2d {
             inner.forward_if(phases, hq, wq, None, out, rest, epi, stats, threads, wino);
             return;
         }
-        if self.is_direct() {
+        if self.runs_direct(h, w) {
             self.direct(input, h, w, out, ho, wo);
             self.epilogue(out, plane, 0, plane, epi, stats);
             return;
@@ -1475,6 +1487,8 @@ pub(crate) mod tests {
             (3, 2, 3, 1, 0, 9, 12),
             (1, 6, 3, 1, 0, 7, 45),
             (8, 5, 3, 1, 0, 10, 41),
+            // The scorer's first layer (8 outputs, valid) on the AVX-512 kernel, shifted strip.
+            (8, 5, 3, 1, 0, 9, 70),
             (2, 3, 3, 1, 0, 5, 30),
             (16, 8, 3, 1, 0, 12, 45),
             (32, 16, 3, 1, 1, 9, 40),

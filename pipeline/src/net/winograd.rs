@@ -1,5 +1,5 @@
 //! Winograd F(4×4, 3×3) for the stride-1 3×3 convolutions with many channels (the encoders'
-//! residual blocks, the scorer's middle layer), on AVX-512.
+//! residual blocks, the scorer's 16→32 layer), on AVX-512.
 //!
 //! A 6×6 input tile `d` gives a 4×4 output tile `Y = Aᵀ [(G g Gᵀ) ⊙ (Bᵀ d B)] A` (Lavin & Gray,
 //! points 0, ±1, ±2, ∞): 36 multiplies per input channel and output channel for 16 outputs
@@ -1062,10 +1062,10 @@ mod tests {
         }
         let mut worst = 0.0f64;
         for (n, &(cout, cin, h, w, pad, pre)) in [
-            (16, 8, 5, 7, 1, false),
+            (16, 16, 5, 7, 1, false),
             (24, 16, 13, 37, 1, true),
             (32, 32, 9, 70, 0, false),
-            (16, 12, 4, 3, 1, false),
+            (16, 20, 4, 3, 1, false),
             (64, 32, 10, 161, 1, true),
             (16, 16, 3, 200, 0, false),
             (32, 16, 17, 129, 1, true),
