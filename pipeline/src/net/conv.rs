@@ -245,6 +245,66 @@ impl Conv2d {
         true
     }
 
+    /// Whether this convolution runs as Winograd without padding (with the switch as it is),
+    /// so that [`Conv2d::winograd_band`] can compute it by bands of rows.
+    pub(crate) fn bands_by_winograd(&self) -> bool {
+        !self.wino.is_empty() && self.pad == 0 && winograd::winograd_enabled()
+    }
+
+    /// Scratch floats of [`Conv2d::winograd_band`] for bands of `rows` output rows of a
+    /// `w`-wide input.
+    pub(crate) fn band_scratch_len(&self, rows: usize, w: usize, threads: Threads) -> usize {
+        winograd::Geom::new(rows + 2, w, 0).map_or(0, |g| {
+            winograd::scratch_len(self.cin, self.cout, &g, winograd::slots(threads))
+        })
+    }
+
+    /// Output rows `y0 .. y0 + rows` of this convolution (stride 1, 3×3, no padding; see
+    /// [`Conv2d::bands_by_winograd`]) of the `[cin][h][w]` plane `input`, `conv + bias` (ReLU'd
+    /// with `relu`), into `out` with its channels `out_chan` floats apart: the same arithmetic
+    /// as the whole layer, so the same values (a valid convolution's output row reads input rows
+    /// `y .. y + 2` only). Returns false (and does nothing) when it does not run so or the band
+    /// leaves the input.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn winograd_band(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        y0: usize,
+        rows: usize,
+        out: &mut [f32],
+        out_chan: usize,
+        scratch: &mut [f32],
+        relu: bool,
+        threads: Threads,
+    ) -> bool {
+        let Some(g) = winograd::Geom::new(rows + 2, w, 0) else {
+            return false;
+        };
+        if !self.bands_by_winograd() || rows == 0 || y0 + rows + 2 > h || self.k != 3 {
+            return false;
+        }
+        winograd::forward_strided(
+            &self.wino,
+            &self.bias,
+            self.cin,
+            self.cout,
+            &input[y0 * w..],
+            h * w,
+            &g,
+            None,
+            out,
+            out_chan,
+            scratch,
+            relu,
+            None,
+            None,
+            threads,
+        );
+        true
+    }
+
     /// Floats of the phase planes a stride-2 convolution run by space to depth needs for an
     /// `h × w` input (0 when it does not run so).
     pub(crate) fn s2d_phase_len(&self, h: usize, w: usize) -> usize {

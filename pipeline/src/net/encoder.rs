@@ -460,7 +460,18 @@ pub struct ScorerScratch {
     bufs: [AlignedBuf; 4],
     col: AlignedBuf,
     stats: ChannelStats,
+    /// The banded third layer's rows ([`SCORER_BAND`] + 2 per channel) and the fourth layer's
+    /// output of one band.
+    band: AlignedBuf,
+    band_out: AlignedBuf,
 }
+
+/// Output rows of the scorer's fourth layer per band when the third layer runs by bands
+/// ([`Scorer::forward`]): its 32-channel output then lives in an `18 × width` row buffer per
+/// channel (1.5 MB at 640 wide) instead of a 38 MB plane.
+const SCORER_BAND: usize = 16;
+// Bands start on a Winograd tile row (4 rows), or the values would differ in the last bits.
+const _: () = assert!(SCORER_BAND.is_multiple_of(4));
 
 impl Scorer {
     /// Score-map size `floor((H−8)/4) × floor((W−8)/4)` (`None` if the input is too small).
@@ -492,6 +503,72 @@ impl Scorer {
         m
     }
 
+    /// The third and fourth layers by bands: the third layer's rows `k0 .. k0 + SCORER_BAND`
+    /// (`k0` a multiple of the band, so the Winograd tiles lie where the whole layer puts them
+    /// and every value is the same bits) go to rows 2.. of `band`, behind the previous band's
+    /// last two rows; the fourth layer then runs on the band into `band_out`, whose rows with
+    /// all their inputs in the band (output rows `k0 − 2 ..`) are copied into `bufs[3]`.
+    #[allow(clippy::too_many_arguments)]
+    fn banded_tail(
+        &self,
+        bufs: &mut [AlignedBuf; 4],
+        band: &mut [f32],
+        band_out: &mut [f32],
+        col: &mut [f32],
+        stats: &mut ChannelStats,
+        sizes: [(usize, usize); 4],
+        threads: Threads,
+    ) {
+        let [(_, _), (h2, w2), (h3, w3), (h4, w4)] = sizes;
+        let (c3, c4) = (self.convs[2].cout, self.convs[3].cout);
+        let cs = SCORER_BAND + 2;
+        let chan = cs * w3;
+        let [_, b2, _, b4] = bufs;
+        let mut k0 = 0;
+        while k0 < h3 {
+            let n = SCORER_BAND.min(h3 - k0);
+            if k0 > 0 {
+                // The previous band's last two rows (third-layer rows k0 − 2, k0 − 1).
+                for c in 0..c3 {
+                    let from = c * chan + SCORER_BAND * w3;
+                    band.copy_within(from..from + 2 * w3, c * chan);
+                }
+            }
+            let ok = self.convs[2].winograd_band(
+                b2,
+                h2,
+                w2,
+                k0,
+                n,
+                &mut band[2 * w3..],
+                chan,
+                col,
+                true,
+                threads,
+            );
+            assert!(ok, "bands_by_winograd was checked");
+            // The fourth layer on all `cs` rows: band row j of its output is output row
+            // k0 − 2 + j. Rows whose inputs are not all in the band (the first band's first
+            // two, a short last band's tail) are not kept.
+            self.convs[3].forward(
+                &band[..c3 * chan],
+                cs,
+                w3,
+                band_out,
+                col,
+                Epilogue::Bias,
+                stats,
+                threads,
+            );
+            let (y0, y1) = (k0.saturating_sub(2), (k0 + n - 2).min(h4));
+            for c in 0..c4 {
+                let src = &band_out[(c * SCORER_BAND + y0 + 2 - k0) * w4..][..(y1 - y0) * w4];
+                b4[(c * h4 + y0) * w4..][..(y1 - y0) * w4].copy_from_slice(src);
+            }
+            k0 += n;
+        }
+    }
+
     /// Runs the scorer on `x` (`[bins][h][w]`) into `out` (`[hs][ws]`, after the sigmoid).
     ///
     /// # Panics
@@ -505,19 +582,59 @@ impl Scorer {
         s: &mut ScorerScratch,
         threads: Threads,
     ) {
+        self.forward_if(x, h, w, out, s, threads, true);
+    }
+
+    /// [`Scorer::forward`], with the banded third layer allowed or not (the tests compare both).
+    #[allow(clippy::too_many_arguments)]
+    fn forward_if(
+        &self,
+        x: &[f32],
+        h: usize,
+        w: usize,
+        out: &mut [f32],
+        s: &mut ScorerScratch,
+        threads: Threads,
+        bands: bool,
+    ) {
         let (mut hh, mut ww) = (h, w);
         let mut sizes = [(0, 0); 4];
         let mut col = 0;
+        // The third layer by bands of rows when it runs as Winograd: its output never becomes a
+        // plane (the fourth layer reads each band while it is in cache).
+        let banded = bands && self.convs[2].bands_by_winograd();
+        let cs = SCORER_BAND + 2;
         for (i, c) in self.convs.iter().enumerate() {
-            col = col.max(c.scratch_len(hh, ww, threads));
+            let (ih, iw) = (hh, ww);
             (hh, ww) = c.out_size(hh, ww).expect("caller checked the input size");
             sizes[i] = (hh, ww);
+            if banded && i == 2 {
+                col = col.max(c.band_scratch_len(cs, iw, threads));
+                s.band.grow(c.cout * cs * ww);
+                continue;
+            }
+            if banded && i == 3 {
+                col = col.max(c.scratch_len(cs, iw, threads));
+                s.band_out.grow(c.cout * SCORER_BAND * ww);
+            } else {
+                col = col.max(c.scratch_len(ih, iw, threads));
+            }
             s.bufs[i].grow(c.cout * hh * ww);
         }
         s.col.grow(col);
-        let ScorerScratch { bufs, col, stats } = s;
+        let ScorerScratch {
+            bufs,
+            col,
+            stats,
+            band,
+            band_out,
+        } = s;
         let (mut ih, mut iw) = (h, w);
         for i in 0..4 {
+            if banded && i == 2 {
+                self.banded_tail(bufs, band, band_out, col, stats, sizes, threads);
+                break;
+            }
             let epi = if i < 3 {
                 Epilogue::BiasRelu
             } else {
@@ -528,6 +645,7 @@ impl Scorer {
             self.convs[i].forward(input, ih, iw, &mut rest[0], col, epi, stats, threads);
             (ih, iw) = sizes[i];
         }
+        let (ih, iw) = sizes[3];
         let (ph, pw) = (ih / 4, iw / 4);
         let m = &bufs[3];
         for r in 0..ph {
@@ -540,6 +658,56 @@ impl Scorer {
                     }
                 }
                 out[r * pw + c] = 1.0 / (1.0 + (-best).exp());
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::conv::tests::random_conv;
+    use super::*;
+
+    /// The scorer with its third layer by bands gives the bits of the layer-by-layer scorer:
+    /// several bands, a short last band (of 1 and of 9 rows), one band only; one thread and all.
+    #[test]
+    fn banded_scorer_is_the_layer_by_layer_scorer_bit_for_bit() {
+        if !random_conv(32, 16, 3, 1, 0, 1).bands_by_winograd() {
+            eprintln!("no Winograd on this CPU (or SDEVO_SIMD / SDEVO_WINOGRAD): test skipped");
+            return;
+        }
+        let scorer = Scorer {
+            convs: [
+                random_conv(8, 5, 3, 1, 0, 21),
+                random_conv(16, 8, 3, 1, 0, 22),
+                random_conv(32, 16, 3, 1, 0, 23),
+                random_conv(1, 32, 3, 1, 0, 24),
+            ],
+        };
+        // Third-layer heights 42 (16 + 16 + 10), 49 (… + 1), 14 (one band), 73.
+        for (n, &(h, w)) in [(48, 70), (55, 41), (20, 90), (79, 37)].iter().enumerate() {
+            let x: Vec<f32> = (0..5 * h * w)
+                .map(|i| (((i * 7919 + n) % 211) as f32 / 60.0 - 1.5).max(0.0) - 0.3)
+                .collect();
+            let (sh, sw) = scorer.out_size(h, w).unwrap();
+            for threads in [Threads::Single, Threads::All] {
+                let mut want = vec![f32::NAN; sh * sw];
+                let mut got = vec![f32::NAN; sh * sw];
+                let (mut s1, mut s2) = (ScorerScratch::default(), ScorerScratch::default());
+                scorer.forward_if(&x, h, w, &mut want, &mut s1, threads, false);
+                // Twice: the second run starts from the first one's stale band rows.
+                for _ in 0..2 {
+                    scorer.forward_if(&x, h, w, &mut got, &mut s2, threads, true);
+                    for (i, (a, b)) in got.iter().zip(&want).enumerate() {
+                        assert_eq!(a.to_bits(), b.to_bits(), "{h}x{w} {threads:?}: score {i}");
+                    }
+                    // The fourth layer's whole output, not only the pooled maxima.
+                    assert_eq!(s1.bufs[3].len(), s2.bufs[3].len());
+                    for (i, (a, b)) in s2.bufs[3].iter().zip(s1.bufs[3].iter()).enumerate() {
+                        assert_eq!(a.to_bits(), b.to_bits(), "{h}x{w}: conv4 value {i}");
+                    }
+                }
+                assert!(s2.bufs[2].is_empty(), "the banded third layer has no plane");
             }
         }
     }

@@ -255,23 +255,63 @@ pub(crate) fn forward(
     skip: Option<&[f32]>,
     threads: Threads,
 ) {
+    let (in_chan, out_chan) = (g.h * g.w, g.ho * g.wo);
+    forward_strided(
+        u, bias, cin, cout, input, in_chan, g, pre, out, out_chan, scratch, relu, stats, skip,
+        threads,
+    );
+}
+
+/// [`forward`] with the channels of `input` `in_chan` floats apart and those of `out`
+/// `out_chan` apart (each at least a plane: `h·w`, `ho·wo`), so that a band of rows of larger
+/// planes can be read and written in place (the scorer's banded layers).
+///
+/// # Panics
+/// As [`forward`], or if a stride is smaller than its plane.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn forward_strided(
+    u: &[f32],
+    bias: &[f32],
+    cin: usize,
+    cout: usize,
+    input: &[f32],
+    in_chan: usize,
+    g: &Geom,
+    pre: Option<&ChannelStats>,
+    out: &mut [f32],
+    out_chan: usize,
+    scratch: &mut [f32],
+    relu: bool,
+    stats: Option<&mut ChannelStats>,
+    skip: Option<&[f32]>,
+    threads: Threads,
+) {
     assert!(super::fastmath::simd() >= super::fastmath::Simd::Avx512);
-    assert!(skip.is_none_or(|s| relu && s.len() >= cout * g.ho * g.wo));
+    assert!(in_chan >= g.h * g.w && out_chan >= g.ho * g.wo && cin > 0 && cout > 0);
+    assert!(skip.is_none_or(|s| relu && out_chan == g.ho * g.wo && s.len() >= cout * out_chan));
     assert!(u.len() == XI * cin * cout && bias.len() == cout && cout.is_multiple_of(8));
-    assert!(input.len() >= cin * g.h * g.w && out.len() >= cout * g.ho * g.wo);
+    assert!(input.len() >= (cin - 1) * in_chan + g.h * g.w);
+    assert!(out.len() >= (cout - 1) * out_chan + g.ho * g.wo);
     assert!(pre.is_none_or(|s| s.sum.len() >= cin && s.sumsq.len() >= cin));
     let nslots = slots(threads);
     assert!(scratch.len() >= scratch_len(cin, cout, g, nslots));
     let (rowstats, slot_mem) = scratch.split_at_mut(2 * cout * g.nty);
+    let out_lay = Layout {
+        chan: out_chan,
+        ring: usize::MAX,
+    };
     let ptrs = Ptrs {
         out: out.as_mut_ptr(),
-        out_lay: Layout::plane(g.ho, g.wo),
+        out_lay,
         skip: skip.map_or(std::ptr::null(), |s| s.as_ptr()),
-        skip_lay: Layout::plane(g.ho, g.wo),
+        skip_lay: out_lay,
         rowstats: rowstats.as_mut_ptr(),
         slots: slot_mem.as_mut_ptr(),
     };
-    let lay = Layout::plane(g.h, g.w);
+    let lay = Layout {
+        chan: in_chan,
+        ring: usize::MAX,
+    };
     let want_stats = stats.is_some();
     let run = |ty0: usize, ty1: usize, slot: usize| {
         #[cfg(target_arch = "x86_64")]
