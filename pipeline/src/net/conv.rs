@@ -251,6 +251,12 @@ impl Conv2d {
         !self.wino.is_empty() && self.pad == 0 && winograd::winograd_enabled()
     }
 
+    /// Whether [`Conv2d::wide_band`] runs this convolution by bands of rows for an `h × w`
+    /// input.
+    pub(crate) fn bands_on_wide(&self, h: usize, w: usize) -> bool {
+        self.stride == 1 && self.pad == 0 && self.runs_wide(h, w) && self.wino.is_empty()
+    }
+
     /// Scratch floats of [`Conv2d::winograd_band`] for bands of `rows` output rows of a
     /// `w`-wide input.
     pub(crate) fn band_scratch_len(&self, rows: usize, w: usize, threads: Threads) -> usize {
@@ -259,19 +265,20 @@ impl Conv2d {
         })
     }
 
-    /// Output rows `y0 .. y0 + rows` of this convolution (stride 1, 3×3, no padding; see
-    /// [`Conv2d::bands_by_winograd`]) of the `[cin][h][w]` plane `input`, `conv + bias` (ReLU'd
-    /// with `relu`), into `out` with its channels `out_chan` floats apart: the same arithmetic
-    /// as the whole layer, so the same values (a valid convolution's output row reads input rows
-    /// `y .. y + 2` only). Returns false (and does nothing) when it does not run so or the band
-    /// leaves the input.
+    /// `rows` output rows of this convolution (stride 1, 3×3, no padding; see
+    /// [`Conv2d::bands_by_winograd`]) from the `rows + 2` input rows at the start of `input`,
+    /// whose channels are `in_chan` floats apart (a band of a plane, or a band buffer), `conv +
+    /// bias` (ReLU'd with `relu`), into `out` with its channels `out_chan` floats apart. A valid
+    /// convolution's output row reads input rows `y .. y + 2` only, and the Winograd tiles start
+    /// at the band's first row, so a band starting on a multiple of 4 rows of the whole layer
+    /// gives the whole layer's bits. Returns false (and does nothing) when it does not run so
+    /// or the buffers are too short.
     #[allow(clippy::too_many_arguments)]
     pub(crate) fn winograd_band(
         &self,
         input: &[f32],
-        h: usize,
+        in_chan: usize,
         w: usize,
-        y0: usize,
         rows: usize,
         out: &mut [f32],
         out_chan: usize,
@@ -282,26 +289,59 @@ impl Conv2d {
         let Some(g) = winograd::Geom::new(rows + 2, w, 0) else {
             return false;
         };
-        if !self.bands_by_winograd() || rows == 0 || y0 + rows + 2 > h || self.k != 3 {
+        let fits = input.len() >= (self.cin - 1) * in_chan + (rows + 2) * w
+            && in_chan >= (rows + 2) * w
+            && out_chan >= rows * (w - 2)
+            && out.len() >= (self.cout - 1) * out_chan + rows * (w - 2);
+        if !self.bands_by_winograd() || rows == 0 || self.k != 3 || !fits {
             return false;
         }
         winograd::forward_strided(
-            &self.wino,
-            &self.bias,
-            self.cin,
-            self.cout,
-            &input[y0 * w..],
-            h * w,
-            &g,
-            None,
-            out,
-            out_chan,
-            scratch,
-            relu,
-            None,
-            None,
-            threads,
+            &self.wino, &self.bias, self.cin, self.cout, input, in_chan, &g, None, out, out_chan,
+            scratch, relu, None, None, threads,
         );
+        true
+    }
+
+    /// Output rows `y0 .. y0 + rows` of this convolution (stride 1, no padding, on the AVX-512
+    /// kernel: [`Conv2d::runs_wide`]) of the `[cin][h][w]` plane `input`, read in place, `conv +
+    /// bias` (ReLU'd with `relu`), into `out` with its channels `out_chan` floats apart: each
+    /// output row is computed as the whole layer computes it (the same bits). Returns false
+    /// (and does nothing) when it does not run so or the band leaves the input.
+    #[allow(clippy::too_many_arguments)]
+    pub(crate) fn wide_band(
+        &self,
+        input: &[f32],
+        h: usize,
+        w: usize,
+        y0: usize,
+        rows: usize,
+        out: &mut [f32],
+        out_chan: usize,
+        relu: bool,
+        threads: Threads,
+    ) -> bool {
+        let Some((_, wo)) = self.out_size(h, w) else {
+            return false;
+        };
+        let ok = self.bands_on_wide(h, w)
+            && rows > 0
+            && y0 + rows + self.k - 1 <= h
+            && input.len() >= self.cin * h * w
+            && out_chan >= rows * wo
+            && out.len() >= (self.cout - 1) * out_chan + rows * wo;
+        if !ok {
+            return false;
+        }
+        // SAFETY: `runs_wide` checked AVX-512F. Rows 0 .. rows of the band read input rows
+        // y0 .. y0 + rows + k − 1 ≤ h of every channel (channel stride h·w from the band's
+        // start, so the last channel's last row ends inside `input`), columns < w; they write
+        // rows 0 .. rows of `out` at stride `out_chan` (checked above). Its prefetches may
+        // point past the band: they use wrapping arithmetic.
+        unsafe {
+            let (band, out_ptr) = (&input[y0 * w..], SendPtr(out.as_mut_ptr()));
+            self.wide_rows_strided(band, h, w, out_ptr, None, rows, wo, out_chan, relu, threads)
+        };
         true
     }
 
@@ -560,6 +600,30 @@ impl Conv2d {
         relu: bool,
         threads: Threads,
     ) {
+        // SAFETY: the caller's contract, with a whole plane's channel stride.
+        unsafe {
+            self.wide_rows_strided(padded, hp, wp, out, stats, ho, wo, ho * wo, relu, threads)
+        };
+    }
+
+    /// [`Conv2d::wide_rows`] with the output's channels `out_chan` floats apart.
+    ///
+    /// # Safety
+    /// As [`Conv2d::wide_rows`], with `out` holding `(cout − 1)·out_chan + ho·wo` floats.
+    #[allow(clippy::too_many_arguments)]
+    unsafe fn wide_rows_strided(
+        &self,
+        padded: &[f32],
+        hp: usize,
+        wp: usize,
+        out: SendPtr,
+        stats: Option<SendPtr>,
+        ho: usize,
+        wo: usize,
+        out_chan: usize,
+        relu: bool,
+        threads: Threads,
+    ) {
         let run = |y0: usize, y1: usize| {
             #[cfg(target_arch = "x86_64")]
             // SAFETY: the caller's contract; row ranges of different calls are disjoint, so
@@ -577,11 +641,11 @@ impl Conv2d {
                     y0,
                     y1,
                     relu,
-                    (ho * wo, usize::MAX),
+                    (out_chan, usize::MAX),
                 )
             };
             #[cfg(not(target_arch = "x86_64"))]
-            let _ = (y0, y1, relu, &out, &stats, padded, hp, wp, wo);
+            let _ = (y0, y1, relu, &out, &stats, padded, hp, wp, wo, out_chan);
         };
         par_rows(0, ho, threads.par(), &run);
     }
@@ -1322,8 +1386,9 @@ mod wide {
                 for c in 0..conv.cin {
                     let row = (c * hp + oy + conv.k) * wp;
                     for x in (0..wp).step_by(16) {
-                        // SAFETY: inside `padded` (row < cin·hp); a prefetch has no other effect.
-                        unsafe { _mm_prefetch::<_MM_HINT_T1>(inp.add(row + x).cast()) };
+                        // A prefetch has no other effect, and wrapping arithmetic makes any
+                        // address defined (a band of a plane ends before its last row).
+                        _mm_prefetch::<_MM_HINT_T1>(inp.wrapping_add(row + x).cast());
                     }
                 }
             }

@@ -460,15 +460,16 @@ pub struct ScorerScratch {
     bufs: [AlignedBuf; 4],
     col: AlignedBuf,
     stats: ChannelStats,
-    /// The banded third layer's rows ([`SCORER_BAND`] + 2 per channel) and the fourth layer's
-    /// output of one band.
+    /// The banded second and third layers' rows ([`SCORER_BAND`] + 2 per channel each) and the
+    /// fourth layer's output of one band.
+    band2: AlignedBuf,
     band: AlignedBuf,
     band_out: AlignedBuf,
 }
 
-/// Output rows of the scorer's fourth layer per band when the third layer runs by bands
-/// ([`Scorer::forward`]): its 32-channel output then lives in an `18 × width` row buffer per
-/// channel (1.5 MB at 640 wide) instead of a 38 MB plane.
+/// Rows per band when the scorer's second to fourth layers run by bands ([`Scorer::forward`]):
+/// their 16- and 32-channel outputs then live in `18 × width` row buffers per channel (0.7 and
+/// 1.5 MB at 640 wide) instead of 19 and 38 MB planes.
 const SCORER_BAND: usize = 16;
 // Bands start on a Winograd tile row (4 rows), or the values would differ in the last bits.
 const _: () = assert!(SCORER_BAND.is_multiple_of(4));
@@ -503,42 +504,67 @@ impl Scorer {
         m
     }
 
-    /// The third and fourth layers by bands: the third layer's rows `k0 .. k0 + SCORER_BAND`
-    /// (`k0` a multiple of the band, so the Winograd tiles lie where the whole layer puts them
-    /// and every value is the same bits) go to rows 2.. of `band`, behind the previous band's
-    /// last two rows; the fourth layer then runs on the band into `band_out`, whose rows with
-    /// all their inputs in the band (output rows `k0 − 2 ..`) are copied into `bufs[3]`.
+    /// The second to fourth layers by bands of [`SCORER_BAND`] rows of the third layer's output,
+    /// from the first layer's plane `bufs[0]`. For the band of third-layer rows `k0 .. k0 + n`
+    /// (`k0` a multiple of the band, so the Winograd tiles lie where the whole layer puts
+    /// them: the same bits):
+    /// - the second layer's rows `k0 .. k0 + n + 2` are in `band2` (the previous band's last
+    ///   two moved to its front, the others computed from `bufs[0]`);
+    /// - the third layer's rows go to rows 2.. of `band`, behind the previous band's last two;
+    /// - the fourth layer runs on `band` into `band_out`, whose rows with all their inputs in
+    ///   the band (output rows `k0 − 2 ..`) are copied into `bufs[3]`.
     #[allow(clippy::too_many_arguments)]
     fn banded_tail(
         &self,
         bufs: &mut [AlignedBuf; 4],
-        band: &mut [f32],
-        band_out: &mut [f32],
+        [band2, band, band_out]: [&mut AlignedBuf; 3],
         col: &mut [f32],
         stats: &mut ChannelStats,
         sizes: [(usize, usize); 4],
         threads: Threads,
     ) {
-        let [(_, _), (h2, w2), (h3, w3), (h4, w4)] = sizes;
-        let (c3, c4) = (self.convs[2].cout, self.convs[3].cout);
+        let [(h1, w1), (_, w2), (h3, w3), (h4, w4)] = sizes;
+        let (c2, c3, c4) = (self.convs[1].cout, self.convs[2].cout, self.convs[3].cout);
         let cs = SCORER_BAND + 2;
-        let chan = cs * w3;
-        let [_, b2, _, b4] = bufs;
+        let (chan2, chan) = (cs * w2, cs * w3);
+        // Moves rows `from .. from + 2` of every channel of a band buffer to its front.
+        let carry = |buf: &mut [f32], c: usize, chan: usize, w: usize, from: usize| {
+            for ch in 0..c {
+                let at = ch * chan + from * w;
+                buf.copy_within(at..at + 2 * w, ch * chan);
+            }
+        };
+        let [b1, _, _, b4] = bufs;
         let mut k0 = 0;
         while k0 < h3 {
             let n = SCORER_BAND.min(h3 - k0);
+            // Second-layer rows k0 .. k0 + n + 2 into band2 (k0, k0 + 1 carried after the first).
+            let first = if k0 == 0 {
+                0
+            } else {
+                carry(band2, c2, chan2, w2, SCORER_BAND);
+                2
+            };
+            let ok = self.convs[1].wide_band(
+                b1,
+                h1,
+                w1,
+                k0 + first,
+                n + 2 - first,
+                &mut band2[first * w2..],
+                chan2,
+                true,
+                threads,
+            );
+            assert!(ok, "bands_on_wide was checked");
             if k0 > 0 {
-                // The previous band's last two rows (third-layer rows k0 − 2, k0 − 1).
-                for c in 0..c3 {
-                    let from = c * chan + SCORER_BAND * w3;
-                    band.copy_within(from..from + 2 * w3, c * chan);
-                }
+                // The third layer's rows k0 − 2, k0 − 1 (the previous band's last two).
+                carry(band, c3, chan, w3, SCORER_BAND);
             }
             let ok = self.convs[2].winograd_band(
-                b2,
-                h2,
+                band2,
+                chan2,
                 w2,
-                k0,
                 n,
                 &mut band[2 * w3..],
                 chan,
@@ -600,14 +626,21 @@ impl Scorer {
         let (mut hh, mut ww) = (h, w);
         let mut sizes = [(0, 0); 4];
         let mut col = 0;
-        // The third layer by bands of rows when it runs as Winograd: its output never becomes a
-        // plane (the fourth layer reads each band while it is in cache).
-        let banded = bands && self.convs[2].bands_by_winograd();
+        // The second to fourth layers by bands of rows when the second runs on the AVX-512
+        // kernel and the third as Winograd: their outputs never become planes (each layer reads
+        // its input band while it is in cache).
         let cs = SCORER_BAND + 2;
+        let (h1, w1) = self.convs[0].out_size(h, w).unwrap_or((0, 0));
+        let banded =
+            bands && self.convs[2].bands_by_winograd() && self.convs[1].bands_on_wide(h1, w1);
         for (i, c) in self.convs.iter().enumerate() {
             let (ih, iw) = (hh, ww);
             (hh, ww) = c.out_size(hh, ww).expect("caller checked the input size");
             sizes[i] = (hh, ww);
+            if banded && i == 1 {
+                s.band2.grow(c.cout * cs * ww);
+                continue;
+            }
             if banded && i == 2 {
                 col = col.max(c.band_scratch_len(cs, iw, threads));
                 s.band.grow(c.cout * cs * ww);
@@ -626,13 +659,14 @@ impl Scorer {
             bufs,
             col,
             stats,
+            band2,
             band,
             band_out,
         } = s;
         let (mut ih, mut iw) = (h, w);
         for i in 0..4 {
-            if banded && i == 2 {
-                self.banded_tail(bufs, band, band_out, col, stats, sizes, threads);
+            if banded && i == 1 {
+                self.banded_tail(bufs, [band2, band, band_out], col, stats, sizes, threads);
                 break;
             }
             let epi = if i < 3 {
@@ -707,7 +741,10 @@ mod tests {
                         assert_eq!(a.to_bits(), b.to_bits(), "{h}x{w}: conv4 value {i}");
                     }
                 }
-                assert!(s2.bufs[2].is_empty(), "the banded third layer has no plane");
+                assert!(
+                    s2.bufs[1].is_empty() && s2.bufs[2].is_empty(),
+                    "banded: no planes"
+                );
             }
         }
     }
