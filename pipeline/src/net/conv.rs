@@ -340,7 +340,7 @@ impl Conv2d {
         // point past the band: they use wrapping arithmetic.
         unsafe {
             let (band, out_ptr) = (&input[y0 * w..], SendPtr(out.as_mut_ptr()));
-            self.wide_rows_strided(band, h, w, out_ptr, None, rows, wo, out_chan, relu, threads)
+            self.wide_rows(band, h, w, out_ptr, None, rows, wo, out_chan, relu, threads)
         };
         true
     }
@@ -577,41 +577,32 @@ impl Conv2d {
         });
         // SAFETY: `is_wide` checked AVX-512F at construction; the asserts above bound every
         // index the kernel forms.
-        unsafe { self.wide_rows(padded, hp, wp, out_ptr, stats_ptr, ho, wo, relu, threads) };
-    }
-
-    /// The AVX-512 kernel over output rows `0..ho` into the whole plane behind `out` (and the
-    /// row sums behind `stats`), rows split over `threads`.
-    ///
-    /// # Safety
-    /// As [`wide::avx512`]'s contract for every row range: AVX-512F present, every input row
-    /// the kernel reads (and prefetches) inside `padded`, `out` holding `cout·ho·wo` floats
-    /// and `stats` (when given) `2·cout·ho`.
-    #[allow(clippy::too_many_arguments)]
-    unsafe fn wide_rows(
-        &self,
-        padded: &[f32],
-        hp: usize,
-        wp: usize,
-        out: SendPtr,
-        stats: Option<SendPtr>,
-        ho: usize,
-        wo: usize,
-        relu: bool,
-        threads: Threads,
-    ) {
-        // SAFETY: the caller's contract, with a whole plane's channel stride.
         unsafe {
-            self.wide_rows_strided(padded, hp, wp, out, stats, ho, wo, ho * wo, relu, threads)
+            self.wide_rows(
+                padded,
+                hp,
+                wp,
+                out_ptr,
+                stats_ptr,
+                ho,
+                wo,
+                ho * wo,
+                relu,
+                threads,
+            )
         };
     }
 
-    /// [`Conv2d::wide_rows`] with the output's channels `out_chan` floats apart.
+    /// The AVX-512 kernel over output rows `0..ho` into `out`, whose channels are `out_chan`
+    /// floats apart (`ho·wo` for a whole plane), and the row sums behind `stats`; rows split
+    /// over `threads`.
     ///
     /// # Safety
-    /// As [`Conv2d::wide_rows`], with `out` holding `(cout − 1)·out_chan + ho·wo` floats.
+    /// As [`wide::avx512`]'s contract for every row range: AVX-512F present, every input row
+    /// the kernel reads inside `padded` (its prefetches may point anywhere), `out` holding
+    /// `(cout − 1)·out_chan + ho·wo` floats and `stats` (when given) `2·cout·ho`.
     #[allow(clippy::too_many_arguments)]
-    unsafe fn wide_rows_strided(
+    unsafe fn wide_rows(
         &self,
         padded: &[f32],
         hp: usize,
@@ -1159,7 +1150,20 @@ impl S2dHead<'_> {
         // SAFETY: `is_wide` checked AVX-512F; the kernel reads rows c·4hq + oy (oy < ho, and
         // its prefetch row oy + 1 < hq) of `wq` floats, inside `phases` (asserted); `out` and
         // the row sums are sized (checked in `fits`).
-        unsafe { conv.wide_rows(phases, 4 * hq, wq, out_ptr, rows, ho, wo, false, threads) };
+        unsafe {
+            conv.wide_rows(
+                phases,
+                4 * hq,
+                wq,
+                out_ptr,
+                rows,
+                ho,
+                wo,
+                ho * wo,
+                false,
+                threads,
+            )
+        };
         if let (Some(st), Some(r)) = (stats, rows) {
             st.reset(conv.cout);
             // SAFETY: the [2][cout][ho] row sums written above (length checked).
