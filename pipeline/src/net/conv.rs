@@ -382,6 +382,7 @@ impl Conv2d {
             wo,
             relu,
             pad: self.pad,
+            side: None,
         })
     }
 
@@ -412,9 +413,12 @@ impl Conv2d {
     }
 
     /// Scratch floats of the fused chain of `convs` (at most 7) on an `h × w` input, behind a
-    /// head stage of `head_cout` channels when that is not 0 (0 when it would not run fused).
+    /// head stage of `head_cout` channels when that is not 0 (0 when it would not run fused);
+    /// with `side`, the first conv after the head reads the head's side output
+    /// ([`winograd::Skip::Side`]).
     pub(crate) fn chain_scratch_len(
         head_cout: usize,
+        side: bool,
         convs: &[&Conv2d],
         h: usize,
         w: usize,
@@ -436,6 +440,9 @@ impl Conv2d {
         stages[0].cout = head_cout;
         for (s, c) in stages[first..].iter_mut().zip(convs) {
             *s = c.stage(none);
+        }
+        if side && first == 1 {
+            stages[1].skip = winograd::Skip::Side;
         }
         let n = (convs.len() + first).min(stages.len());
         winograd::chain_scratch_len(&stages[..n], &g, winograd::slots(threads))
@@ -1101,9 +1108,11 @@ pub(crate) struct S2dHead<'a> {
     relu: bool,
     /// The outer convolution's padding.
     pad: usize,
+    /// The shortcut computed with each tile row as the side output ([`S2dHead::set_side`]).
+    side: Option<&'a Conv2d>,
 }
 
-impl S2dHead<'_> {
+impl<'a> S2dHead<'a> {
     /// Output channels.
     pub(crate) fn cout(&self) -> usize {
         self.inner.cout
@@ -1123,13 +1132,7 @@ impl S2dHead<'_> {
         stats: Option<(&mut ChannelStats, &mut [f32])>,
         threads: Threads,
     ) -> bool {
-        let fits = conv.k == 1
-            && conv.stride == 2
-            && conv.pad == 0
-            && conv.is_wide()
-            && self.pad <= 1
-            && 4 * conv.cin == self.inner.cin
-            && self.wo >= 32
+        let fits = self.shortcut_fits(conv)
             && out.len() >= conv.cout * self.ho * self.wo
             && stats
                 .as_ref()
@@ -1138,9 +1141,7 @@ impl S2dHead<'_> {
             return false;
         }
         let (hq, wq, ho, wo) = (self.hq, self.wq, self.ho, self.wo);
-        // Phase (pad, pad) of channel c is plane 4c + 3·pad: with "rows" of 4·hq per channel
-        // the kernel's channel step is 4 planes.
-        let phases = &self.phases[3 * self.pad * hq * wq..];
+        let phases = self.shortcut_input();
         assert!(phases.len() >= ((conv.cin - 1) * 4 * hq + ho) * wq && wq >= wo && hq > ho);
         let out_ptr = SendPtr(out.as_mut_ptr());
         let (stats, rows) = match stats {
@@ -1173,6 +1174,35 @@ impl S2dHead<'_> {
         true
     }
 
+    /// Whether [`S2dHead::shortcut`] can run `conv` from the phases.
+    fn shortcut_fits(&self, conv: &Conv2d) -> bool {
+        conv.k == 1
+            && conv.stride == 2
+            && conv.pad == 0
+            && conv.is_wide()
+            && self.pad <= 1
+            && 4 * conv.cin == self.inner.cin
+            && self.wo >= 32
+    }
+
+    /// The shortcut's input rows: phase `(pad, pad)` of every channel (plane `4c + 3·pad`), as
+    /// "rows" of `4·hq` per channel, so that the kernel's channel step is 4 planes.
+    fn shortcut_input(&self) -> &[f32] {
+        &self.phases[3 * self.pad * self.hq * self.wq..]
+    }
+
+    /// Makes `conv` (a strided 1×1 shortcut, as [`S2dHead::shortcut`] runs it) the head's side
+    /// output in a fused chain ([`winograd::Skip::Side`]): its rows are computed with the head's
+    /// own, so they are read from a row ring while in cache instead of from a whole plane.
+    /// Returns false (and changes nothing) where `shortcut` would not apply.
+    pub(crate) fn set_side(&mut self, conv: &'a Conv2d) -> bool {
+        let fits = self.shortcut_fits(conv);
+        if fits {
+            self.side = Some(conv);
+        }
+        fits
+    }
+
     /// The head's convolution over its whole output plane (`[cout][ho][wo]`), as
     /// [`Conv2d::forward`] would run it after its space-to-depth copy (`epi` and `stats` as
     /// there; `scratch` as the inner convolution needs).
@@ -1201,12 +1231,14 @@ impl S2dHead<'_> {
 }
 
 impl winograd::ChainHead for S2dHead<'_> {
-    unsafe fn tile_row(&self, t: usize, out: *mut f32, chan: usize, ring: usize) {
+    unsafe fn tile_row(&self, t: usize, out: *mut f32, side: *mut f32, chan: usize, ring: usize) {
         let (y0, y1) = ((4 * t).min(self.ho), (4 * t + 4).min(self.ho));
         #[cfg(target_arch = "x86_64")]
         // SAFETY: the inner convolution runs wide (checked by `s2d_head`: AVX-512F, wo ≥ 32),
         // the phases hold `cin·hq·wq` floats with hq, wq = output + k − 1; the caller's
-        // contract gives `out` the rows `y0..y1` at this layout.
+        // contract gives `out` (and `side`, when not null) the rows `y0..y1` at this layout.
+        // The side convolution passed `shortcut_fits` (AVX-512F, 1×1, 4·cin phase channels),
+        // so it reads rows c·4hq + y (y < ho < hq) of `wq ≥ wo` floats inside the phases.
         unsafe {
             wide::avx512(
                 self.inner,
@@ -1221,10 +1253,30 @@ impl winograd::ChainHead for S2dHead<'_> {
                 y1,
                 self.relu,
                 (chan, ring),
-            )
+            );
+            if let (Some(conv), false) = (self.side, side.is_null()) {
+                wide::avx512(
+                    conv,
+                    self.shortcut_input(),
+                    4 * self.hq,
+                    self.wq,
+                    SendPtr(side),
+                    None,
+                    self.ho,
+                    self.wo,
+                    y0,
+                    y1,
+                    false,
+                    (chan, ring),
+                );
+            }
         };
         #[cfg(not(target_arch = "x86_64"))]
-        let _ = (y0, y1, out, chan, ring);
+        let _ = (y0, y1, out, side, chan, ring);
+    }
+
+    fn side_cout(&self) -> usize {
+        self.side.map_or(0, |c| c.cout)
     }
 }
 

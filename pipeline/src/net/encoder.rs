@@ -108,9 +108,9 @@ impl Encoder {
         }
         let ph = lines(self.conv1.s2d_phase_len(h, w));
         if ph > 0 {
-            return ph + Conv2d::chain_scratch_len(self.conv1.cout, &convs, h2, w2, threads);
+            return ph + Conv2d::chain_scratch_len(self.conv1.cout, false, &convs, h2, w2, threads);
         }
-        Conv2d::chain_scratch_len(0, &convs, h2, w2, threads)
+        Conv2d::chain_scratch_len(0, false, &convs, h2, w2, threads)
     }
 
     /// Scratch of layer2's chain, with layer2.0's stride-2 conv1's phases in front when it
@@ -131,7 +131,7 @@ impl Encoder {
             .down
             .as_ref()
             .map_or(0, |d| d.scratch_len(h2, w2, threads));
-        ph + Conv2d::chain_scratch_len(head, &convs, h4, w4, threads).max(down)
+        ph + Conv2d::chain_scratch_len(head, ph > 0, &convs, h4, w4, threads).max(down)
     }
 
     /// Sizes `s` for an `h × w` input (no-op if it already is).
@@ -319,17 +319,21 @@ impl Encoder {
             // Without norm: layer2.0's stride-2 conv1 (by space to depth) heads the fused chain
             // of its block's end and layer2.1, a → q (shortcut r).
             let (phases, rest) = col.split_at_mut(ph);
-            let head = blk
+            let mut head = blk
                 .conv1
                 .s2d_head(a, h2, w2, phases, true)
                 .expect("s2d_phase_len > 0: it runs by space to depth");
-            // The shortcut reads its pixels from the head's phases when it can.
-            if !head.shortcut(down, &mut r[..n], None, threads) {
+            // The shortcut reads its pixels from the head's phases when it can, computed with
+            // the head's rows into a row ring of the chain; else it is a plane.
+            let skip = if head.set_side(down) {
+                Skip::Side
+            } else {
                 down.forward(a, h2, w2, r, rest, epi_plain, stats3, threads);
-            }
+                Skip::Plane(&r[..n])
+            };
             let stages = [
                 winograd::Stage::head(&head, head.cout()),
-                l2[0].stage(Skip::Plane(&r[..n])),
+                l2[0].stage(skip),
                 l2[1].stage(Skip::None),
                 l2[2].stage(Skip::Stage(1)),
             ];

@@ -355,6 +355,9 @@ pub(crate) enum Skip<'a> {
     Plane(&'a [f32]),
     /// The output of stage `j`, at most two stages before this one (it lives in a row ring).
     Stage(usize),
+    /// The side output of the chain's head ([`ChainHead::side_cout`]), for a stage at most two
+    /// after it (a row ring too).
+    Side,
 }
 
 /// A first stage of a fused chain computed by other code (the encoders' stride-2 input layer).
@@ -364,7 +367,15 @@ pub(crate) trait ChainHead: Sync {
     ///
     /// # Safety
     /// `out` must hold those rows at that layout, and no other call may access them meanwhile.
-    unsafe fn tile_row(&self, t: usize, out: *mut f32, chan: usize, ring: usize);
+    /// When `side` is not null, writes the same rows of the head's side output
+    /// ([`ChainHead::side_cout`] channels) there, at the same layout.
+    unsafe fn tile_row(&self, t: usize, out: *mut f32, side: *mut f32, chan: usize, ring: usize);
+
+    /// Channels of a second output computed with the head's rows (a residual block's shortcut
+    /// read from the same input), 0 when there is none.
+    fn side_cout(&self) -> usize {
+        0
+    }
 }
 
 /// One convolution of a fused chain: Winograd weights (`transform_weights`), bias, channels and
@@ -406,8 +417,18 @@ fn ring_layout(g: &Geom) -> Layout {
     }
 }
 
-/// Floats of one thread's scratch for a chain: one Winograd slot for the widest input and a row
-/// ring for every stage but the last.
+/// Channels of the head's side output a chain reads ([`Skip::Side`]), 0 when none does.
+fn side_cout(stages: &[Stage]) -> usize {
+    stages
+        .iter()
+        .filter(|s| matches!(s.skip, Skip::Side))
+        .map(|s| s.cout)
+        .max()
+        .unwrap_or(0)
+}
+
+/// Floats of one thread's scratch for a chain: one Winograd slot for the widest input, a row
+/// ring for every stage but the last, and one for the head's side output when it is read.
 fn chain_slot_len(stages: &[Stage], g: &Geom) -> usize {
     let cin = stages.iter().map(|s| s.cin).max().unwrap_or(0);
     let rings: usize = stages
@@ -415,7 +436,7 @@ fn chain_slot_len(stages: &[Stage], g: &Geom) -> usize {
         .take(stages.len().saturating_sub(1))
         .map(|s| s.cout * ring_layout(g).chan)
         .sum();
-    slot_len(cin, g) + rings
+    slot_len(cin, g) + rings + side_cout(stages) * ring_layout(g).chan
 }
 
 /// Scratch floats for [`forward_chain`] with `slots` threads.
@@ -460,6 +481,9 @@ pub(crate) fn forward_chain(
             Skip::Input => assert!(stages[0].head.is_none() && stages[0].cin == st.cout),
             Skip::Plane(p) => assert!(p.len() >= st.cout * plane),
             Skip::Stage(j) => assert!(j < k && k - j <= 2 && stages[j].cout == st.cout),
+            Skip::Side => assert!(
+                (1..=2).contains(&k) && stages[0].head.is_some_and(|h| h.side_cout() == st.cout)
+            ),
         }
     }
     let last = stages.len() - 1;
@@ -483,12 +507,13 @@ pub(crate) fn forward_chain(
         let ptrs0: Ptrs = ptrs0;
         #[cfg(target_arch = "x86_64")]
         // SAFETY: AVX-512F asserted. Slot `slot < nslots` owns `per_slot` floats of `scratch`:
-        // its Winograd work area, then one ring per stage but the last, all disjoint; this call
-        // writes only its own slot and tile rows `t0..t1` of `out`. Each ring is read (as the
-        // next stage's input or a later skip) only for tile rows this call wrote into it
-        // earlier, and never while the same stage writes it (the rings of different stages are
-        // disjoint, and the input slice and the written ring always belong to different
-        // stages).
+        // its Winograd work area, then one ring per stage but the last, then the head's side
+        // ring, all disjoint; this call writes only its own slot and tile rows `t0..t1` of
+        // `out`. Each ring is read (as the next stage's input or a later skip) only for tile
+        // rows this call wrote into it earlier, and never while the same stage writes it (the
+        // rings of different stages are disjoint, and the input slice and the written ring
+        // always belong to different stages; the side ring's reader runs one or two steps
+        // behind the head, and the ring holds three tile rows).
         unsafe {
             let base = ptrs0.slots.add(slot * per_slot);
             let work = std::slice::from_raw_parts_mut(base, work_len);
@@ -499,6 +524,12 @@ pub(crate) fn forward_chain(
                 rings[k] = base.add(off);
                 off += st.cout * ring.chan;
             }
+            // The head's side rows, when a stage reads them.
+            let side = if side_cout(stages) > 0 {
+                base.add(off)
+            } else {
+                std::ptr::null_mut()
+            };
             let (t0, t1, nty) = (t0 as isize, t1 as isize, g.nty as isize);
             for i in t0 - last as isize..t1 + last as isize {
                 for (k, st) in stages.iter().enumerate() {
@@ -523,10 +554,12 @@ pub(crate) fn forward_chain(
                         Skip::Input => (input.as_ptr(), whole),
                         Skip::Plane(p) => (p.as_ptr(), whole),
                         Skip::Stage(j) => (rings[j].cast_const(), ring),
+                        Skip::Side => (side.cast_const(), ring),
                     };
                     if let Some(head) = st.head {
-                        // The head writes this tile row of ring 0 only (k = 0 < last).
-                        head.tile_row(t as usize, o, out_lay.chan, out_lay.ring);
+                        // The head writes this tile row of ring 0 (k = 0 < last) and of the
+                        // side ring only.
+                        head.tile_row(t as usize, o, side, out_lay.chan, out_lay.ring);
                         continue;
                     }
                     let ptrs = Ptrs {
@@ -883,12 +916,41 @@ mod avx512 {
         let i01hi = idx([8, 24, 9, 25, 10, 26, 11, 27, 12, 28, 13, 29, 14, 30, 15, 31]);
         let r_lo = idx([0, 1, 16, 17, 2, 3, 18, 19, 4, 5, 20, 21, 6, 7, 22, 23]);
         let r_hi = idx([8, 9, 24, 25, 10, 11, 26, 27, 12, 13, 28, 29, 14, 15, 30, 31]);
-        for ob in 0..nob {
+        // One group of 16 tiles (NV = 1) keeps 16 accumulators busy by multiplying two blocks of
+        // 8 output channels at once (their products take the places of a second group of
+        // tiles); each output's sum over `c` runs in the same order either way.
+        let pair = NV == 1 && nob.is_multiple_of(2);
+        let step = if pair { 2 } else { 1 };
+        for ob0 in (0..nob).step_by(step) {
             // GEMMs: Mb[ξ][o][n] = Σ_c U[ξ][ob][c][o] · V[ξ][c][n].
             for xi in 0..XI {
-                let up = u[(xi * nob + ob) * cin * 8..][..cin * 8].as_ptr();
                 // SAFETY: inside the slot's V (ξ < 36).
                 let vp = unsafe { v.add(xi * vs) };
+                if pair {
+                    let up0 = u[(xi * nob + ob0) * cin * 8..][..cin * 8].as_ptr();
+                    let up1 = u[(xi * nob + ob0 + 1) * cin * 8..][..cin * 8].as_ptr();
+                    let mut acc = [[zero; 2]; 8];
+                    for c in 0..cin {
+                        // SAFETY: c < cin, 16 ≤ NT.
+                        let x = unsafe { _mm512_loadu_ps(vp.add(c * NT)) };
+                        for (o, ac) in acc.iter_mut().enumerate() {
+                            // SAFETY: c·8 + o < cin·8 in both blocks.
+                            let (w0, w1) = unsafe { (*up0.add(c * 8 + o), *up1.add(c * 8 + o)) };
+                            ac[0] = _mm512_fmadd_ps(x, _mm512_set1_ps(w0), ac[0]);
+                            ac[1] = _mm512_fmadd_ps(x, _mm512_set1_ps(w1), ac[1]);
+                        }
+                    }
+                    for (o, ac) in acc.iter().enumerate() {
+                        for (h, a) in ac.iter().enumerate() {
+                            // SAFETY: inside the slot's products [36][8][NT] (16h + 16 ≤ NT).
+                            unsafe {
+                                _mm512_storeu_ps(mb.add(xi * MB_STRIDE + o * NT + 16 * h), *a)
+                            };
+                        }
+                    }
+                    continue;
+                }
+                let up = u[(xi * nob + ob0) * cin * 8..][..cin * 8].as_ptr();
                 let mut acc = [[zero; NV]; 8];
                 for c in 0..cin {
                     let mut x = [zero; NV];
@@ -911,87 +973,93 @@ mod avx512 {
                     }
                 }
             }
-            // Output transform of these 8 channels.
-            for o in 0..8 {
-                let ch = ob * 8 + o;
-                let bv = _mm512_set1_ps(bias[ch]);
-                let (mut vsum, mut vsq) = (zero, zero);
-                for s in 0..NV {
-                    let xbase = 4 * (t0 + 16 * s);
-                    if xbase >= wo {
-                        break;
-                    }
-                    let mut sv = [[zero; 6]; 4];
-                    for k in 0..6 {
-                        let mut m = [zero; 6];
-                        for (i, mi) in m.iter_mut().enumerate() {
-                            // SAFETY: inside the slot's products.
-                            *mi = unsafe {
-                                _mm512_loadu_ps(mb.add((i * 6 + k) * MB_STRIDE + o * NT + 16 * s))
-                            };
-                        }
-                        for (y, x) in at(m).into_iter().enumerate() {
-                            sv[y][k] = x;
-                        }
-                    }
-                    for (y, svy) in sv.iter().enumerate() {
-                        let oy = 4 * ty + y;
-                        if oy >= ho {
+            for ob in ob0..ob0 + step {
+                // Output transform of these 8 channels (block `ob`: its products are at lane
+                // block `s + ob − ob0`).
+                for o in 0..8 {
+                    let ch = ob * 8 + o;
+                    let bv = _mm512_set1_ps(bias[ch]);
+                    let (mut vsum, mut vsq) = (zero, zero);
+                    for s in 0..NV {
+                        let xbase = 4 * (t0 + 16 * s);
+                        if xbase >= wo {
                             break;
                         }
-                        let mut p = at(*svy);
-                        for pv in &mut p {
-                            *pv = _mm512_add_ps(*pv, bv);
-                            if relu {
-                                *pv = _mm512_max_ps(*pv, zero);
+                        let mut sv = [[zero; 6]; 4];
+                        for k in 0..6 {
+                            let mut m = [zero; 6];
+                            for (i, mi) in m.iter_mut().enumerate() {
+                                // SAFETY: inside the slot's products.
+                                *mi = unsafe {
+                                    _mm512_loadu_ps(mb.add(
+                                        (i * 6 + k) * MB_STRIDE + o * NT + 16 * (s + ob - ob0),
+                                    ))
+                                };
+                            }
+                            for (y, x) in at(m).into_iter().enumerate() {
+                                sv[y][k] = x;
                             }
                         }
-                        let l01 = _mm512_permutex2var_ps(p[0], i01lo, p[1]);
-                        let h01 = _mm512_permutex2var_ps(p[0], i01hi, p[1]);
-                        let l23 = _mm512_permutex2var_ps(p[2], i01lo, p[3]);
-                        let h23 = _mm512_permutex2var_ps(p[2], i01hi, p[3]);
-                        let row = [
-                            _mm512_permutex2var_ps(l01, r_lo, l23),
-                            _mm512_permutex2var_ps(l01, r_hi, l23),
-                            _mm512_permutex2var_ps(h01, r_lo, h23),
-                            _mm512_permutex2var_ps(h01, r_hi, h23),
-                        ];
-                        // SAFETY: row (ch, oy) of `out` ([cout][ho][wo]); only lanes with
-                        // x < wo are stored.
-                        let dst = unsafe { ptrs.out.add(ptrs.out_lay.row(ch, oy, wo)) };
-                        for (z, r) in row.iter().enumerate() {
-                            let x0 = xbase + 16 * z;
-                            if x0 >= wo {
+                        for (y, svy) in sv.iter().enumerate() {
+                            let oy = 4 * ty + y;
+                            if oy >= ho {
                                 break;
                             }
-                            let m = lane_mask(0, (wo - x0) as isize);
-                            let mut r = *r;
-                            if !ptrs.skip.is_null() {
-                                // SAFETY: `skip` has the output's shape; masked lanes are not
-                                // read.
-                                let sk = unsafe {
-                                    _mm512_maskz_loadu_ps(
-                                        m,
-                                        ptrs.skip.add(ptrs.skip_lay.row(ch, oy, wo) + x0),
-                                    )
-                                };
-                                r = _mm512_max_ps(_mm512_add_ps(r, sk), zero);
+                            let mut p = at(*svy);
+                            for pv in &mut p {
+                                *pv = _mm512_add_ps(*pv, bv);
+                                if relu {
+                                    *pv = _mm512_max_ps(*pv, zero);
+                                }
                             }
-                            // SAFETY: as above (masked lanes are not written).
-                            unsafe { _mm512_mask_storeu_ps(dst.add(x0), m, r) };
-                            if stats {
-                                let mv = _mm512_maskz_mov_ps(m, r);
-                                vsum = _mm512_add_ps(vsum, mv);
-                                vsq = _mm512_fmadd_ps(mv, mv, vsq);
+                            let l01 = _mm512_permutex2var_ps(p[0], i01lo, p[1]);
+                            let h01 = _mm512_permutex2var_ps(p[0], i01hi, p[1]);
+                            let l23 = _mm512_permutex2var_ps(p[2], i01lo, p[3]);
+                            let h23 = _mm512_permutex2var_ps(p[2], i01hi, p[3]);
+                            let row = [
+                                _mm512_permutex2var_ps(l01, r_lo, l23),
+                                _mm512_permutex2var_ps(l01, r_hi, l23),
+                                _mm512_permutex2var_ps(h01, r_lo, h23),
+                                _mm512_permutex2var_ps(h01, r_hi, h23),
+                            ];
+                            // SAFETY: row (ch, oy) of `out` ([cout][ho][wo]); only lanes with
+                            // x < wo are stored.
+                            let dst = unsafe { ptrs.out.add(ptrs.out_lay.row(ch, oy, wo)) };
+                            for (z, r) in row.iter().enumerate() {
+                                let x0 = xbase + 16 * z;
+                                if x0 >= wo {
+                                    break;
+                                }
+                                let m = lane_mask(0, (wo - x0) as isize);
+                                let mut r = *r;
+                                if !ptrs.skip.is_null() {
+                                    // SAFETY: `skip` has the output's shape; masked lanes are not
+                                    // read.
+                                    let sk = unsafe {
+                                        _mm512_maskz_loadu_ps(
+                                            m,
+                                            ptrs.skip.add(ptrs.skip_lay.row(ch, oy, wo) + x0),
+                                        )
+                                    };
+                                    r = _mm512_max_ps(_mm512_add_ps(r, sk), zero);
+                                }
+                                // SAFETY: as above (masked lanes are not written).
+                                unsafe { _mm512_mask_storeu_ps(dst.add(x0), m, r) };
+                                if stats {
+                                    let mv = _mm512_maskz_mov_ps(m, r);
+                                    vsum = _mm512_add_ps(vsum, mv);
+                                    vsq = _mm512_fmadd_ps(mv, mv, vsq);
+                                }
                             }
                         }
                     }
-                }
-                if stats {
-                    // SAFETY: row stats (ch, ty) belong to this call.
-                    unsafe {
-                        *ptrs.rowstats.add(ch * g.nty + ty) += _mm512_reduce_add_ps(vsum);
-                        *ptrs.rowstats.add((cout + ch) * g.nty + ty) += _mm512_reduce_add_ps(vsq);
+                    if stats {
+                        // SAFETY: row stats (ch, ty) belong to this call.
+                        unsafe {
+                            *ptrs.rowstats.add(ch * g.nty + ty) += _mm512_reduce_add_ps(vsum);
+                            *ptrs.rowstats.add((cout + ch) * g.nty + ty) +=
+                                _mm512_reduce_add_ps(vsq);
+                        }
                     }
                 }
             }
@@ -1276,6 +1344,62 @@ mod tests {
     /// residual ends; layer2's three with a shortcut plane) give the layer-by-layer Winograd
     /// result bit for bit, on one thread and split across threads (whose edges recompute the
     /// intermediate tile rows), with tile remainders in both directions.
+    /// A tile gives the same bits in a group of 16 tiles (NV = 1, two blocks of output channels
+    /// per GEMM pass when their count is even) as in a group of 32 (NV = 2): the left 64
+    /// columns of a 128-wide input run as one group of 16, the whole input as one of 32.
+    #[test]
+    fn a_tile_has_the_same_bits_in_groups_of_16_and_32() {
+        if super::super::fastmath::simd() < super::super::fastmath::Simd::Avx512 {
+            eprintln!("winograd test skipped: this CPU (or SDEVO_SIMD) has no AVX-512");
+            return;
+        }
+        if !super::winograd_enabled() {
+            eprintln!("winograd switched off (SDEVO_WINOGRAD): test skipped");
+            return;
+        }
+        let (h, w) = (9, 128);
+        for (n, &(cout, cin)) in [(32, 16), (24, 16), (16, 32)].iter().enumerate() {
+            let conv = random_conv(cout, cin, 3, 1, 1, 900 + n as u32);
+            let x = values(cin * h * w, 910 + n as u64);
+            let half: Vec<f32> = x
+                .chunks(w)
+                .flat_map(|row| row[..w / 2].iter().copied())
+                .collect();
+            let th = Threads::Single;
+            let mut st = ChannelStats::default();
+            let mut run = |inp: &[f32], ww: usize| {
+                let mut scratch = vec![0.0; conv.scratch_len_if(h, ww, th, true)];
+                let mut y = vec![f32::NAN; cout * h * ww];
+                conv.forward_if(
+                    inp,
+                    h,
+                    ww,
+                    None,
+                    &mut y,
+                    &mut scratch,
+                    Epilogue::BiasRelu,
+                    &mut st,
+                    th,
+                    true,
+                );
+                y
+            };
+            let (whole, left) = (run(&x, w), run(&half, w / 2));
+            // Output columns 0..60: their tiles (0..15) read no column the halves differ in.
+            for o in 0..cout {
+                for y in 0..h {
+                    for xo in 0..60 {
+                        let (a, b) = (
+                            whole[(o * h + y) * w + xo],
+                            left[(o * h + y) * (w / 2) + xo],
+                        );
+                        assert_eq!(a.to_bits(), b.to_bits(), "{cout}x{cin}: ({o}, {y}, {xo})");
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn fused_chain_is_the_layer_by_layer_winograd_bit_for_bit() {
         use super::{Geom, Skip, chain_scratch_len, forward_chain, slots};
@@ -1468,6 +1592,36 @@ mod tests {
                         convs[2].stage(Skip::Stage(1)),
                     ];
                     run_chain(&stages, &[], &want_h3, threads, "3x3/2-headed chain");
+                    // The same chain with a shortcut of `c` channels as the head's side output,
+                    // read from a row ring: the values of the chain with its plane.
+                    let down_c = random_conv(c, c, 1, 2, 0, 700 + n as u32);
+                    let mut side_plane = vec![f32::NAN; plane];
+                    assert!(head.shortcut(&down_c, &mut side_plane, None, threads));
+                    let mut want_side = vec![f32::NAN; plane];
+                    let mut with_plane = stages;
+                    with_plane[1] = convs[0].stage(Skip::Plane(&side_plane));
+                    let mut scratch =
+                        vec![f32::NAN; chain_scratch_len(&with_plane, &g, slots(threads))];
+                    forward_chain(&with_plane, &[], &g, &mut want_side, &mut scratch, threads);
+                    let mut phases2 = vec![f32::NAN; phases.len()];
+                    let mut sided = conv3
+                        .s2d_head(&x3, 2 * h, 2 * w, &mut phases2, true)
+                        .unwrap();
+
+                    assert!(sided.set_side(&down_c));
+                    let stages = [
+                        super::Stage::head(&sided, c),
+                        convs[0].stage(Skip::Side),
+                        convs[1].stage(Skip::None),
+                        convs[2].stage(Skip::Stage(1)),
+                    ];
+                    run_chain(
+                        &stages,
+                        &[],
+                        &want_side,
+                        threads,
+                        "chain with a side shortcut",
+                    );
                 }
                 let l1 = [
                     convs[0].stage(Skip::None),
@@ -1683,7 +1837,7 @@ mod timing {
     struct NoHead;
 
     impl super::ChainHead for NoHead {
-        unsafe fn tile_row(&self, _: usize, _: *mut f32, _: usize, _: usize) {
+        unsafe fn tile_row(&self, _: usize, _: *mut f32, _: *mut f32, _: usize, _: usize) {
             unreachable!("only sizes scratch")
         }
     }
