@@ -729,7 +729,28 @@ mod avx512 {
                 let dst = dst.as_mut_ptr();
                 for q0 in (0..q).step_by(16) {
                     let mut a = [zero; 4];
-                    for (z, az) in a.iter_mut().enumerate() {
+                    // Input columns x_lo .. x_lo + 64 of this block.
+                    let x_lo = (4 * q0) as isize - g.pad as isize;
+                    if x_lo >= g.w as isize {
+                        // Right of the input: zeros.
+                        for p in 0..4 {
+                            // SAFETY: q0 + 16 ≤ q (q is a multiple of 16), inside this row.
+                            unsafe { _mm512_storeu_ps(dst.add(p * q + q0), zero) };
+                        }
+                        continue;
+                    }
+                    let inside = x_lo >= 0 && x_lo + 64 <= g.w as isize;
+                    for (z, az) in a.iter_mut().enumerate().filter(|_| inside) {
+                        // SAFETY: columns x_lo + 16z .. + 16 lie inside `src` (`inside`).
+                        let v =
+                            unsafe { _mm512_loadu_ps(src.as_ptr().offset(x_lo + 16 * z as isize)) };
+                        *az = if pre.is_some() {
+                            _mm512_max_ps(_mm512_mul_ps(_mm512_sub_ps(v, mv), rv), zero)
+                        } else {
+                            v
+                        };
+                    }
+                    for (z, az) in a.iter_mut().enumerate().filter(|_| !inside) {
                         // Input column of lane l: 4·q0 + 16z + l − pad.
                         let x0 = (4 * q0 + 16 * z) as isize - g.pad as isize;
                         let m = lane_mask(-x0, g.w as isize - x0);
@@ -1177,6 +1198,8 @@ mod tests {
             (64, 32, 10, 161, 1, true),
             (16, 16, 3, 200, 0, false),
             (32, 16, 17, 129, 1, true),
+            // The last tile reads padded column 64: the first of a block right of the input.
+            (16, 16, 6, 63, 1, false),
         ]
         .iter()
         .enumerate()
