@@ -517,12 +517,13 @@ impl DevoFrontEnd {
     }
 
     /// [`FrontEnd::encode_stereo`] on the cores of the pool: its four passes, each
-    /// single-threaded, as two pairs of fork-join tasks — (scorer + patch selection, inet) and
-    /// (left fnet + left pyramid, right fnet + right pyramid) — so that on two cores each core
-    /// starts one pair and an idle core steals the other's second task (balance, and progress
-    /// when one core is taken by another process); then the patches are cut out. Every output
-    /// is what the serial calls give, bit for bit (the same kernels on the same inputs, one
-    /// thread each).
+    /// single-threaded, as two pairs of fork-join tasks — (left fnet + left pyramid, scorer +
+    /// patch selection) and (right fnet + right pyramid, inet) — so that on two cores each core
+    /// starts one pair with one of the two longest passes (fnet, with its instance norms, is
+    /// the slowest encoder at both sizes) and an idle core steals the other's second task
+    /// (balance, and progress when one core is taken by another process); then the patches are
+    /// cut out. Every output is what the serial calls give, bit for bit (the same kernels on
+    /// the same inputs, one thread each).
     fn encode_stereo_parallel(
         &mut self,
         s: usize,
@@ -565,28 +566,28 @@ impl DevoFrontEnd {
                 crate::join(
                     true,
                     || {
+                        *r_left = net.run_fnet(left, vh, vw, s_left, fmap).map_err(Into::into);
+                        left_pyr.build(fmap);
+                    },
+                    || {
                         *r_score = (|| {
                             net.run_scorer(left, vh, vw, s_score, scores)?;
                             selector.select(scores, sh, sw, m, rng, &mut centres[..m])?;
                             Ok(())
                         })();
                     },
-                    || *r_inet = net.run_inet(left, vh, vw, s_inet, imap).map_err(Into::into),
                 )
             },
             || {
                 crate::join(
                     true,
                     || {
-                        *r_left = net.run_fnet(left, vh, vw, s_left, fmap).map_err(Into::into);
-                        left_pyr.build(fmap);
-                    },
-                    || {
                         *r_right = net
                             .run_fnet(right, vh, vw, s_right, right_fmap)
                             .map_err(Into::into);
                         right_pyr.build(right_fmap);
                     },
+                    || *r_inet = net.run_inet(left, vh, vw, s_inet, imap).map_err(Into::into),
                 )
             },
         );
