@@ -1432,6 +1432,10 @@ mod wide {
         let kk = conv.taps.len();
         let inp = padded.as_ptr();
         let zero = _mm512_setzero_ps();
+        // With a kernel wider than 1, each tap also asks L1 for its rows' next strip: the taps
+        // read `cin·k` short row pieces per strip, too many streams for the hardware prefetcher
+        // (the stride-2 3×3 by space to depth reads 128 phase channels).
+        let ahead = conv.k > 1;
         // Rows outermost: the `cin·k` input rows of one output row (≤ ~130 KB) stay in L2
         // while all channel passes read them.
         for oy in y0..y1 {
@@ -1466,6 +1470,12 @@ mod wide {
                         // ≤ wo + k − 1 ≤ wp (caller's contract).
                         let (a, b) = unsafe {
                             let px = inp.add((c * hp + oy + ky) * wp + x0 + kx);
+                            if ahead {
+                                // A prefetch has no other effect; wrapping arithmetic keeps
+                                // the address defined past the row's end.
+                                _mm_prefetch::<_MM_HINT_T0>(px.wrapping_add(32).cast());
+                                _mm_prefetch::<_MM_HINT_T0>(px.wrapping_add(48).cast());
+                            }
                             (_mm512_loadu_ps(px), _mm512_loadu_ps(px.add(16)))
                         };
                         for (o, ac) in acc.iter_mut().enumerate() {
