@@ -395,6 +395,7 @@ impl Conv2d {
             cout: self.cout,
             skip,
             head: None,
+            tail: None,
         }
     }
 
@@ -412,13 +413,15 @@ impl Conv2d {
         }
     }
 
-    /// Scratch floats of the fused chain of `convs` (at most 7) on an `h × w` input, behind a
+    /// Scratch floats of the fused chain of `convs` (at most 6) on an `h × w` input, behind a
     /// head stage of `head_cout` channels when that is not 0 (0 when it would not run fused);
     /// with `side`, the first conv after the head reads the head's side output
-    /// ([`winograd::Skip::Side`]).
+    /// ([`winograd::Skip::Side`]); with `tail`, a tail stage follows them
+    /// ([`winograd::ChainTail`]).
     pub(crate) fn chain_scratch_len(
         head_cout: usize,
         side: bool,
+        tail: bool,
         convs: &[&Conv2d],
         h: usize,
         w: usize,
@@ -435,6 +438,7 @@ impl Conv2d {
             cout: 0,
             skip: none,
             head: None,
+            tail: None,
         }; 8];
         let first = usize::from(head_cout > 0);
         stages[0].cout = head_cout;
@@ -444,7 +448,13 @@ impl Conv2d {
         if side && first == 1 {
             stages[1].skip = winograd::Skip::Side;
         }
-        let n = (convs.len() + first).min(stages.len());
+        let mut n = (convs.len() + first).min(stages.len());
+        if tail && n < stages.len() {
+            // Sized as a plain stage: the scratch only counts channels (a ring for the stage
+            // before it).
+            stages[n].cin = stages[n - 1].cout;
+            n += 1;
+        }
         winograd::chain_scratch_len(&stages[..n], &g, winograd::slots(threads))
     }
 
@@ -1277,6 +1287,79 @@ impl winograd::ChainHead for S2dHead<'_> {
 
     fn side_cout(&self) -> usize {
         self.side.map_or(0, |c| c.cout)
+    }
+}
+
+/// A pointwise convolution (the encoders' output layer) as the last stage of a fused chain: it
+/// computes its output tile rows from the previous stage's row ring with the AVX-512 kernel, so
+/// that stage's output never becomes a plane.
+pub(crate) struct PointwiseTail<'a> {
+    conv: &'a Conv2d,
+    h: usize,
+    w: usize,
+}
+
+impl<'a> PointwiseTail<'a> {
+    /// `conv` as a chain's tail on an `h × w` plane; `None` when the AVX-512 kernel would not
+    /// run it there (not a stride-1 1×1 without padding, or narrower than 32).
+    pub(crate) fn new(conv: &'a Conv2d, h: usize, w: usize) -> Option<PointwiseTail<'a>> {
+        (conv.is_pointwise() && conv.is_wide() && w >= 32 && h > 0).then_some(PointwiseTail {
+            conv,
+            h,
+            w,
+        })
+    }
+
+    /// Output channels.
+    pub(crate) fn cout(&self) -> usize {
+        self.conv.cout
+    }
+}
+
+impl winograd::ChainTail for PointwiseTail<'_> {
+    unsafe fn tile_row(
+        &self,
+        t: usize,
+        input: *const f32,
+        chan: usize,
+        ring: usize,
+        out: *mut f32,
+    ) {
+        let (y0, y1) = ((4 * t).min(self.h), (4 * t + 4).min(self.h));
+        if y0 == y1 {
+            return;
+        }
+        // The ring holds whole tile rows (`ring` a multiple of 4), so rows y0 .. y1 lie in one
+        // piece from ring row y0 mod ring: seen from there they are rows 0 .. y1 − y0 of
+        // "planes" of `chan / w` rows.
+        debug_assert!(ring.is_multiple_of(4) && chan.is_multiple_of(self.w));
+        let (w, n) = (self.w, y1 - y0);
+        #[cfg(target_arch = "x86_64")]
+        // SAFETY: `new` checked that the AVX-512 kernel runs `conv` (1×1, AVX-512F, w ≥ 32);
+        // the caller's contract gives the input rows at this layout (so `cin` channels of
+        // `chan` floats from the ring's start, read here from row y0 mod ring on) and the
+        // output plane, whose rows y0 .. y1 this call alone writes.
+        unsafe {
+            let from = (y0 % ring) * w;
+            let rows =
+                std::slice::from_raw_parts(input.add(from), (self.conv.cin - 1) * chan + n * w);
+            wide::avx512(
+                self.conv,
+                rows,
+                chan / w,
+                w,
+                SendPtr(out.add(y0 * w)),
+                None,
+                n,
+                w,
+                0,
+                n,
+                false,
+                (self.h * w, usize::MAX),
+            );
+        }
+        #[cfg(not(target_arch = "x86_64"))]
+        let _ = (input, chan, out, w, n);
     }
 }
 

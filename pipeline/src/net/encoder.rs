@@ -1,7 +1,7 @@
 //! `BasicEncoder4Evs` (fnet / inet) and the patch `Scorer` (spec/network.md §2, §3).
 
 use super::buf::AlignedBuf;
-use super::conv::{ChannelStats, Conv2d, Epilogue, instance_norm_apply};
+use super::conv::{ChannelStats, Conv2d, Epilogue, PointwiseTail, instance_norm_apply};
 use super::gemm::Threads;
 use super::winograd::{self, Skip};
 
@@ -108,9 +108,18 @@ impl Encoder {
         }
         let ph = lines(self.conv1.s2d_phase_len(h, w));
         if ph > 0 {
-            return ph + Conv2d::chain_scratch_len(self.conv1.cout, false, &convs, h2, w2, threads);
+            return ph
+                + Conv2d::chain_scratch_len(
+                    self.conv1.cout,
+                    false,
+                    false,
+                    &convs,
+                    h2,
+                    w2,
+                    threads,
+                );
         }
-        Conv2d::chain_scratch_len(0, false, &convs, h2, w2, threads)
+        Conv2d::chain_scratch_len(0, false, false, &convs, h2, w2, threads)
     }
 
     /// Scratch of layer2's chain, with layer2.0's stride-2 conv1's phases in front when it
@@ -131,7 +140,7 @@ impl Encoder {
             .down
             .as_ref()
             .map_or(0, |d| d.scratch_len(h2, w2, threads));
-        ph + Conv2d::chain_scratch_len(head, ph > 0, &convs, h4, w4, threads).max(down)
+        ph + Conv2d::chain_scratch_len(head, ph > 0, ph > 0, &convs, h4, w4, threads).max(down)
     }
 
     /// Sizes `s` for an `h × w` input (no-op if it already is).
@@ -337,6 +346,14 @@ impl Encoder {
                 l2[1].stage(Skip::None),
                 l2[2].stage(Skip::Stage(1)),
             ];
+            // The output conv as the chain's tail where it can: layer2's output then never
+            // becomes a plane either.
+            if let Some(tail) = PointwiseTail::new(&self.conv2, h4, w4) {
+                let mut with_tail = [stages[0], stages[1], stages[2], stages[3], stages[3]];
+                with_tail[4] = winograd::Stage::tail(&tail, l2[2].cout, tail.cout());
+                winograd::forward_chain(&with_tail, &[], &g, out, rest, threads);
+                return;
+            }
             winograd::forward_chain(&stages, &[], &g, q, rest, threads);
             self.conv2
                 .forward(q, h4, w4, out, col, Epilogue::Bias, stats, threads);

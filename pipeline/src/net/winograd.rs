@@ -378,10 +378,25 @@ pub(crate) trait ChainHead: Sync {
     }
 }
 
+/// A last stage of a fused chain computed by other code from the stage before it (the encoders'
+/// pointwise output layer).
+pub(crate) trait ChainTail: Sync {
+    /// Writes output rows `4t .. min(4t + 4, height)` of every channel of the whole-plane
+    /// output `out`, from the previous stage's rows, row `y` of channel `c` at
+    /// `input + c·chan + (y mod ring)·width`.
+    ///
+    /// # Safety
+    /// `input` must hold those rows at that layout and `out` the output plane, and no other
+    /// call may write those output rows meanwhile.
+    unsafe fn tile_row(&self, t: usize, input: *const f32, chan: usize, ring: usize, out: *mut f32);
+}
+
 /// One convolution of a fused chain: Winograd weights (`transform_weights`), bias, channels and
 /// what it adds: the stage is `ReLU(conv + bias)`, or `ReLU(skip + ReLU(conv + bias))`. With
 /// `head` (only as the first stage, then with `cin = 0`, no weights and no skip), the stage's
-/// output comes from the head, and the chain's input is not read.
+/// output comes from the head, and the chain's input is not read. With `tail` (only as the
+/// last stage, no weights and no skip), the stage's output comes from the tail, which reads the
+/// previous stage's row ring.
 #[derive(Copy, Clone)]
 pub(crate) struct Stage<'a> {
     pub u: &'a [f32],
@@ -390,6 +405,7 @@ pub(crate) struct Stage<'a> {
     pub cout: usize,
     pub skip: Skip<'a>,
     pub head: Option<&'a dyn ChainHead>,
+    pub tail: Option<&'a dyn ChainTail>,
 }
 
 impl<'a> Stage<'a> {
@@ -402,6 +418,20 @@ impl<'a> Stage<'a> {
             cout,
             skip: Skip::None,
             head: Some(head),
+            tail: None,
+        }
+    }
+
+    /// A tail stage of `cin` input and `cout` output channels.
+    pub(crate) fn tail(tail: &'a dyn ChainTail, cin: usize, cout: usize) -> Stage<'a> {
+        Stage {
+            u: &[],
+            bias: &[],
+            cin,
+            cout,
+            skip: Skip::None,
+            head: None,
+            tail: Some(tail),
         }
     }
 }
@@ -472,6 +502,8 @@ pub(crate) fn forward_chain(
     for (k, st) in stages.iter().enumerate() {
         if st.head.is_some() {
             assert!(k == 0 && st.cin == 0 && matches!(st.skip, Skip::None) && stages.len() > 1);
+        } else if st.tail.is_some() {
+            assert!(k > 0 && k == stages.len() - 1 && matches!(st.skip, Skip::None));
         } else {
             assert!(st.u.len() == XI * st.cin * st.cout && st.bias.len() == st.cout);
         }
@@ -560,6 +592,12 @@ pub(crate) fn forward_chain(
                         // The head writes this tile row of ring 0 (k = 0 < last) and of the
                         // side ring only.
                         head.tile_row(t as usize, o, side, out_lay.chan, out_lay.ring);
+                        continue;
+                    }
+                    if let Some(tail) = st.tail {
+                        // The tail (k = last) reads this tile row of the previous ring and
+                        // writes it of `out` only.
+                        tail.tile_row(t as usize, inp.as_ptr(), lay.chan, lay.ring, o);
                         continue;
                     }
                     let ptrs = Ptrs {
@@ -1645,6 +1683,48 @@ mod tests {
                         threads,
                         "chain with a side shortcut",
                     );
+                    // The encoders' pointwise output layer as the chain's tail: the values of
+                    // the layer run on the chain's output plane.
+                    let pw = random_conv(2 * c, c, 1, 1, 0, 800 + n as u32);
+                    if let Some(tail) = super::super::conv::PointwiseTail::new(&pw, h, w) {
+                        let th = Threads::Single;
+                        let mut scratch = vec![0.0; pw.scratch_len_if(h, w, th, true)];
+                        let mut want_t = vec![f32::NAN; 2 * plane];
+                        let mut stt = ChannelStats::default();
+                        pw.forward_if(
+                            &want_side,
+                            h,
+                            w,
+                            None,
+                            &mut want_t,
+                            &mut scratch,
+                            Epilogue::Bias,
+                            &mut stt,
+                            th,
+                            true,
+                        );
+                        let tailed = [
+                            stages[0],
+                            stages[1],
+                            stages[2],
+                            stages[3],
+                            super::Stage::tail(&tail, c, 2 * c),
+                        ];
+                        let mut scratch =
+                            vec![f32::NAN; chain_scratch_len(&tailed, &g, slots(threads))];
+                        let mut y = vec![f32::NAN; 2 * plane];
+                        forward_chain(&tailed, &[], &g, &mut y, &mut scratch, threads);
+                        for i in 0..2 * plane {
+                            assert!(
+                                y[i].to_bits() == want_t[i].to_bits(),
+                                "case {n}, chain with a tail, {threads:?}: out {i}: {} vs {}",
+                                y[i],
+                                want_t[i]
+                            );
+                        }
+                    } else {
+                        assert!(w < 32, "case {n}: the tail runs from 32 wide");
+                    }
                 }
                 let l1 = [
                     convs[0].stage(Skip::None),
