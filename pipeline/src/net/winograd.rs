@@ -690,6 +690,28 @@ mod avx512 {
         ]
     }
 
+    /// Two rounds of two-source permutes over four vectors: `(f, g)` within the pairs (0, 1)
+    /// and (2, 3), then `(s, t)` across them. The phase split of 64 input columns and the
+    /// interleave of 4 output column phases back into rows are both this network.
+    #[inline]
+    #[target_feature(enable = "avx512f")]
+    fn shuffle4(
+        a: [__m512; 4],
+        (f, g): (__m512i, __m512i),
+        (s, t): (__m512i, __m512i),
+    ) -> [__m512; 4] {
+        let x0 = _mm512_permutex2var_ps(a[0], f, a[1]);
+        let x1 = _mm512_permutex2var_ps(a[0], g, a[1]);
+        let x2 = _mm512_permutex2var_ps(a[2], f, a[3]);
+        let x3 = _mm512_permutex2var_ps(a[2], g, a[3]);
+        [
+            _mm512_permutex2var_ps(x0, s, x2),
+            _mm512_permutex2var_ps(x0, t, x2),
+            _mm512_permutex2var_ps(x1, s, x3),
+            _mm512_permutex2var_ps(x1, t, x3),
+        ]
+    }
+
     /// Lanes `lo..hi` (clamped to 0..16) set.
     #[inline]
     fn lane_mask(lo: isize, hi: isize) -> __mmask16 {
@@ -806,16 +828,7 @@ mod avx512 {
                             v
                         };
                     }
-                    let p01a = _mm512_permutex2var_ps(a[0], e01, a[1]);
-                    let p23a = _mm512_permutex2var_ps(a[0], e23, a[1]);
-                    let p01b = _mm512_permutex2var_ps(a[2], e01, a[3]);
-                    let p23b = _mm512_permutex2var_ps(a[2], e23, a[3]);
-                    let ph = [
-                        _mm512_permutex2var_ps(p01a, lo, p01b),
-                        _mm512_permutex2var_ps(p01a, hi, p01b),
-                        _mm512_permutex2var_ps(p23a, lo, p23b),
-                        _mm512_permutex2var_ps(p23a, hi, p23b),
-                    ];
+                    let ph = shuffle4(a, (e01, e23), (lo, hi));
                     for (p, v) in ph.iter().enumerate() {
                         // SAFETY: q0 + 16 ≤ q (q is a multiple of 16), inside this row.
                         unsafe { _mm512_storeu_ps(dst.add(p * q + q0), *v) };
@@ -1071,16 +1084,7 @@ mod avx512 {
                                     *pv = _mm512_max_ps(*pv, zero);
                                 }
                             }
-                            let l01 = _mm512_permutex2var_ps(p[0], i01lo, p[1]);
-                            let h01 = _mm512_permutex2var_ps(p[0], i01hi, p[1]);
-                            let l23 = _mm512_permutex2var_ps(p[2], i01lo, p[3]);
-                            let h23 = _mm512_permutex2var_ps(p[2], i01hi, p[3]);
-                            let row = [
-                                _mm512_permutex2var_ps(l01, r_lo, l23),
-                                _mm512_permutex2var_ps(l01, r_hi, l23),
-                                _mm512_permutex2var_ps(h01, r_lo, h23),
-                                _mm512_permutex2var_ps(h01, r_hi, h23),
-                            ];
+                            let row = shuffle4(p, (i01lo, i01hi), (r_lo, r_hi));
                             // SAFETY: row (ch, oy) of `out` ([cout][ho][wo]); only lanes with
                             // x < wo are stored.
                             let dst = unsafe { ptrs.out.add(ptrs.out_lay.row(ch, oy, wo)) };
