@@ -1338,7 +1338,9 @@ impl winograd::ChainTail for PointwiseTail<'_> {
         // SAFETY: `new` checked that the AVX-512 kernel runs `conv` (1×1, AVX-512F, w ≥ 32);
         // the caller's contract gives the input rows at this layout (so `cin` channels of
         // `chan` floats from the ring's start, read here from row y0 mod ring on) and the
-        // output plane, whose rows y0 .. y1 this call alone writes.
+        // output plane, whose rows y0 .. y1 this call alone writes. With k = 1 the kernel reads
+        // rows c·(chan/w) + y (y < n) of w floats from `rows`: all inside it (its prefetches
+        // may point past it and have no effect).
         unsafe {
             let from = (y0 % ring) * w;
             let rows =

@@ -326,7 +326,8 @@ impl Encoder {
         let ph = lines(blk.conv1.s2d_phase_len(h2, w2));
         if let (true, Some(g), true) = (self.fuses_layer(&l2, h4, w4), g2, ph > 0) {
             // Without norm: layer2.0's stride-2 conv1 (by space to depth) heads the fused chain
-            // of its block's end and layer2.1, a → q (shortcut r).
+            // of its block's end and layer2.1, a → q (shortcut r), or a → out with the output
+            // conv as its tail.
             let (phases, rest) = col.split_at_mut(ph);
             let mut head = blk
                 .conv1
@@ -349,8 +350,14 @@ impl Encoder {
             // The output conv as the chain's tail where it can: layer2's output then never
             // becomes a plane either.
             if let Some(tail) = PointwiseTail::new(&self.conv2, h4, w4) {
-                let mut with_tail = [stages[0], stages[1], stages[2], stages[3], stages[3]];
-                with_tail[4] = winograd::Stage::tail(&tail, l2[2].cout, tail.cout());
+                let [s0, s1, s2, s3] = stages;
+                let with_tail = [
+                    s0,
+                    s1,
+                    s2,
+                    s3,
+                    winograd::Stage::tail(&tail, l2[2].cout, tail.cout()),
+                ];
                 winograd::forward_chain(&with_tail, &[], &g, out, rest, threads);
                 return;
             }
