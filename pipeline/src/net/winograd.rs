@@ -1212,6 +1212,18 @@ mod tests {
         out
     }
 
+    /// One layer on its own, one thread, with the Winograd switch as it is: `epi` of
+    /// `conv(x)` into a fresh output.
+    fn run_layer(conv: &Conv2d, x: &[f32], h: usize, w: usize, epi: Epilogue) -> Vec<f32> {
+        let th = Threads::Single;
+        let mut scratch = vec![0.0; conv.scratch_len_if(h, w, th, true)];
+        let (ho, wo) = conv.out_size(h, w).unwrap();
+        let mut y = vec![f32::NAN; conv.cout * ho * wo];
+        let mut st = ChannelStats::default();
+        conv.forward_if(x, h, w, None, &mut y, &mut scratch, epi, &mut st, th, true);
+        y
+    }
+
     fn values(n: usize, seed: u64) -> Vec<f32> {
         use super::super::Uniforms;
         let mut r = super::super::SplitMix64(seed);
@@ -1430,25 +1442,7 @@ mod tests {
                 .chunks(w)
                 .flat_map(|row| row[..w / 2].iter().copied())
                 .collect();
-            let th = Threads::Single;
-            let mut st = ChannelStats::default();
-            let mut run = |inp: &[f32], ww: usize| {
-                let mut scratch = vec![0.0; conv.scratch_len_if(h, ww, th, true)];
-                let mut y = vec![f32::NAN; cout * h * ww];
-                conv.forward_if(
-                    inp,
-                    h,
-                    ww,
-                    None,
-                    &mut y,
-                    &mut scratch,
-                    Epilogue::BiasRelu,
-                    &mut st,
-                    th,
-                    true,
-                );
-                y
-            };
+            let run = |inp: &[f32], ww: usize| run_layer(&conv, inp, h, ww, Epilogue::BiasRelu);
             let (whole, left) = (run(&x, w), run(&half, w / 2));
             // Output columns 0..60: their tiles (0..15) read no column the halves differ in.
             for o in 0..cout {
@@ -1483,28 +1477,14 @@ mod tests {
             let shortcut = values(c * h * w, 80 + n as u64);
             let plane = c * h * w;
             let g = Geom::new(h, w, 1).unwrap();
-            let mut st = ChannelStats::default();
-            let mut layer = |conv: &Conv2d, inp: &[f32], skip: Option<&[f32]>| {
+            let layer = |conv: &Conv2d, inp: &[f32], skip: Option<&[f32]>| {
+                let Some(s) = skip else {
+                    return run_layer(conv, inp, h, w, Epilogue::BiasRelu);
+                };
                 let th = Threads::Single;
                 let mut scratch = vec![0.0; conv.scratch_len_if(h, w, th, true)];
                 let mut y = vec![f32::NAN; plane];
-                match skip {
-                    Some(s) => {
-                        assert!(conv.forward_residual(inp, h, w, s, &mut y, &mut scratch, th))
-                    }
-                    None => conv.forward_if(
-                        inp,
-                        h,
-                        w,
-                        None,
-                        &mut y,
-                        &mut scratch,
-                        Epilogue::BiasRelu,
-                        &mut st,
-                        th,
-                        true,
-                    ),
-                }
+                assert!(conv.forward_residual(inp, h, w, s, &mut y, &mut scratch, th));
                 y
             };
             if !super::winograd_enabled() {
@@ -1530,22 +1510,7 @@ mod tests {
             let x3 = values(c * 2 * h * 2 * w, 95 + n as u64);
             let head3_case = conv3.s2d_phase_len(2 * h, 2 * w) > 0;
             let want_h3 = if head3_case {
-                let th = Threads::Single;
-                let mut scratch = vec![0.0; conv3.scratch_len_if(2 * h, 2 * w, th, true)];
-                let mut p0 = vec![f32::NAN; plane];
-                let mut st3 = ChannelStats::default();
-                conv3.forward_if(
-                    &x3,
-                    2 * h,
-                    2 * w,
-                    None,
-                    &mut p0,
-                    &mut scratch,
-                    Epilogue::BiasRelu,
-                    &mut st3,
-                    th,
-                    true,
-                );
+                let p0 = run_layer(&conv3, &x3, 2 * h, 2 * w, Epilogue::BiasRelu);
                 let a = layer(&convs[0], &p0, Some(&shortcut));
                 let b = layer(&convs[1], &a, None);
                 layer(&convs[2], &b, Some(&a))
@@ -1553,22 +1518,7 @@ mod tests {
                 Vec::new()
             };
             let want_h = if head_case {
-                let th = Threads::Single;
-                let mut scratch = vec![0.0; conv7.scratch_len_if(2 * h, 2 * w, th, true)];
-                let mut x0 = vec![f32::NAN; plane];
-                let mut st7 = ChannelStats::default();
-                conv7.forward_if(
-                    &x7,
-                    2 * h,
-                    2 * w,
-                    None,
-                    &mut x0,
-                    &mut scratch,
-                    Epilogue::BiasRelu,
-                    &mut st7,
-                    th,
-                    true,
-                );
+                let x0 = run_layer(&conv7, &x7, 2 * h, 2 * w, Epilogue::BiasRelu);
                 let a = layer(&convs[0], &x0, None);
                 let b = layer(&convs[1], &a, Some(&x0));
                 let cc = layer(&convs[2], &b, None);
@@ -1691,22 +1641,7 @@ mod tests {
                     // the layer run on the chain's output plane.
                     let pw = random_conv(2 * c, c, 1, 1, 0, 800 + n as u32);
                     if let Some(tail) = super::super::conv::PointwiseTail::new(&pw, h, w) {
-                        let th = Threads::Single;
-                        let mut scratch = vec![0.0; pw.scratch_len_if(h, w, th, true)];
-                        let mut want_t = vec![f32::NAN; 2 * plane];
-                        let mut stt = ChannelStats::default();
-                        pw.forward_if(
-                            &want_side,
-                            h,
-                            w,
-                            None,
-                            &mut want_t,
-                            &mut scratch,
-                            Epilogue::Bias,
-                            &mut stt,
-                            th,
-                            true,
-                        );
+                        let want_t = run_layer(&pw, &want_side, h, w, Epilogue::Bias);
                         let tailed = [
                             stages[0],
                             stages[1],
